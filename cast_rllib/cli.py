@@ -1,0 +1,71 @@
+"""``cast-rllib`` command line: ``demo`` (env rollout summary)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from cast_rllib.envs import PredatorPreyEnv
+
+    env = PredatorPreyEnv(n_predators=args.n_predators, variant=args.variant, seed=args.seed)
+    rng = np.random.default_rng(args.seed)
+    returns, catches, steps = [], [], 0
+    start = time.perf_counter()
+    for _ in range(args.episodes):
+        env.reset()
+        n_catches = 0
+        while env.agents:
+            _, rew, _, _, info = env.step({a: int(rng.integers(5)) for a in env.agents})
+            n_catches += sum(i["catches"] for i in info.values())
+            steps += 1
+        returns.append(next(iter(rew.values())))
+        catches.append(n_catches)
+    elapsed = time.perf_counter() - start
+    summary = {
+        "n_predators": args.n_predators, "variant": args.variant, "episodes": args.episodes,
+        "episode_return_mean": float(np.mean(returns)), "episode_return_std": float(np.std(returns)),
+        "catches_per_episode": float(np.mean(catches)), "env_steps_per_second": steps / elapsed,
+    }
+    if args.output == "json":
+        print(json.dumps(summary))
+    else:
+        print(f"Predator-Prey N={args.n_predators} ({args.variant}), {args.episodes} episodes of "
+              f"random predators vs flee prey:")
+        print(f"  episodic return Q: {summary['episode_return_mean']:.2f} "
+              f"+/- {summary['episode_return_std']:.2f}")
+        print(f"  catches per episode: {summary['catches_per_episode']:.2f}")
+        print(f"  env steps/s: {summary['env_steps_per_second']:,.0f}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="cast-rllib", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    demo = sub.add_parser("demo", help="roll out random predators and print a summary")
+    demo.add_argument("--n-predators", type=int, default=3)
+    demo.add_argument("--variant", choices=["linear", "nonlinear"], default="nonlinear")
+    demo.add_argument("--episodes", type=int, default=100)
+    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--output", choices=["text", "json"], default="text")
+    demo.set_defaults(func=_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except ValueError as err:
+        print(f"cast-rllib: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
