@@ -1,0 +1,98 @@
+"""Configuration of the CAST generative model (paper Sec. 2.3, Appendix I, Tables A2/A3)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass
+class CASTConfig:
+    """Sizes, hyper-parameters and options of :class:`~cast_rllib.decomposition.CASTModel`.
+
+    Values from the paper are marked (Table A2 = network sizes, Table A3 = hyper-parameters);
+    every other number is ours and says so.
+    """
+
+    obs_dim: int
+    n_actions: int
+    n_agents: int
+    seed: int = 0
+    # Policy-side sign of the recovered reward (paper 2.4: identifiable up to a monotone
+    # transform of unknown sign; the policy is trained with both signs and the better kept).
+    sign: int = 1
+    # Feed the post-step observation o_{t+1}^n too (MPE computes rewards after the step).
+    # Not in the paper; raised the calibration prototype's nonlinear Spearman 0.41 -> 0.51.
+    use_next_obs: bool = False
+
+    # --- networks (Table A2; LeakyReLU after every hidden layer) ---
+    trans_hidden: tuple[int, ...] = (256, 128)  # Phi_trans: FC256-FC128-FC1
+    prior_hidden: tuple[int, ...] = (64, 64)  # phi_f: FC64-FC64-FC1 (+ a log-variance output)
+    encoder_hidden: tuple[int, ...] = (128, 64, 64)  # phi_enc: FC128-FC64-FC64-FC1 (+ log-var)
+    decoder_hidden: tuple[int, ...] = (64, 64)  # phi_g: FC64-FC64-FCN
+    leaky_relu_slope: float = 0.01  # ours: torch's default slope
+
+    # --- optimisation (Table A3 / Appendix I.4) ---
+    lr_trans: float = 5e-4  # Table A3 (the I.4 text says 1e-4)
+    # Table A3 says 1e-4, the I.4 text 5e-4; calibration here favoured 5e-4
+    # (../shared/notes/cast-calibration.md).
+    lr_inv: float = 5e-4
+    batch_size: int = 512  # trajectories per minibatch (I.4: "we sample 512 trajectories")
+    trans_steps: int = 50  # Phi_trans updates per fit (Table A3 "train_batches")
+    inv_steps: int = 60  # Phi_inv updates per fit (Table A3)
+    sparsity_lambda: float = 1e-3  # lambda of Eq. 5 (Table A3)
+    mask_threshold: float = 0.1  # Eq. A42: sigmoid(phi_cau) < 0.1 -> 0 at inference
+    mask_init_logit: float = 2.0  # ours: phi_cau starts at sigmoid(2) = 0.88 (all edges on)
+
+    # --- numerics (ours) ---
+    min_logvar: float = -7.0  # clamp of every Gaussian log-variance (stability)
+    max_logvar: float = 5.0
+    decoder_logvar_init: float = -2.0  # learned log-variance of p(r_tilde | r), per agent
+    obs_norm_eps: float = 1e-4  # floor of the running std used to standardise observations
+
+    # --- label-free model selection (ours; the iVAE is non-monotone in training steps) ---
+    val_fraction: float = 0.1  # episodes of each fit's batch held out for selection
+    select_every: int = 20  # evaluate held-out losses every this many updates
+    # Latent orientation: flip each agent's latent so that raising it raises the decoder's
+    # team reward sum_n phi_g(r)_n (a label-free way to fix the per-agent sign).
+    orient_latent: bool = True
+    # Agent alignment (ours): r_tilde and r are identifiable only up to per-agent offsets
+    # (offsets summing to 0 leave L_trans unchanged) and per-agent monotone maps. With
+    # align_agents, every agent's r_tilde gets the same mean (shifts summing to 0, so the sum
+    # over agents still explains Q) and every agent's latent is standardised on the fit data,
+    # so one agent's rewards are comparable with another's (symmetric-agents convention).
+    align_agents: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("obs_dim", "n_actions", "n_agents", "batch_size"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"CASTConfig.{name} must be a positive integer, got {value!r}")
+        for name in ("trans_steps", "inv_steps", "select_every"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"CASTConfig.{name} must be an integer >= 0, got {value!r}")
+        if self.sign not in (1, -1):
+            raise ValueError(f"CASTConfig.sign must be +1 or -1, got {self.sign!r}")
+        if not 0.0 <= self.val_fraction < 0.5:
+            raise ValueError(f"CASTConfig.val_fraction must lie in [0, 0.5), got {self.val_fraction}")
+        for name in ("lr_trans", "lr_inv"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"CASTConfig.{name} must be > 0, got {getattr(self, name)!r}")
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> "CASTConfig":
+        """Build from a plain dict; unknown keys raise ``ValueError`` naming them."""
+        allowed = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - allowed)
+        if unknown:
+            raise ValueError(f"unknown CASTConfig key(s) {unknown}; allowed: {sorted(allowed)}")
+        values = dict(values)
+        for key in ("trans_hidden", "prior_hidden", "encoder_hidden", "decoder_hidden"):
+            if key in values:
+                values[key] = tuple(values[key])
+        return cls(**values)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)

@@ -1,0 +1,71 @@
+"""Recovery metrics (paper Table A1, Fig. 4): evaluation only, never for fitting."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.stats import rankdata
+
+
+def _pearson(x: np.ndarray, y: np.ndarray) -> float:
+    x = x - x.mean()
+    y = y - y.mean()
+    denom = np.sqrt((x * x).sum() * (y * y).sum())
+    return float((x * y).sum() / denom) if denom > 0 else float("nan")
+
+
+def _real(values: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
+    values = np.asarray(values, dtype=np.float64)
+    if mask is None:
+        return values.reshape(-1)
+    return values[np.asarray(mask, dtype=bool)].reshape(-1)
+
+
+def spearman(pred: np.ndarray, true: np.ndarray, mask: np.ndarray | None = None,
+             per_agent: bool = False) -> float | np.ndarray:
+    """Spearman's rank correlation of ``pred`` and ``true`` ``[B, T, N]`` over real steps.
+
+    ``mask [B, T]`` selects real steps. Pooled over all real agent-steps (Table A1), or one
+    value per agent with ``per_agent=True``. Signed: the recovered reward's sign is not
+    identifiable, so report ``abs`` where the sign was not chosen.
+    """
+    pred, true = np.asarray(pred), np.asarray(true)
+    if pred.shape != true.shape:
+        raise ValueError(f"spearman: pred shape {pred.shape} != true shape {true.shape}")
+    if per_agent:
+        return np.array([spearman(pred[..., n], true[..., n], mask) for n in range(pred.shape[-1])])
+    p, t = _real(pred, mask), _real(true, mask)
+    if p.size < 2:
+        raise ValueError("spearman: fewer than two real steps")
+    return _pearson(rankdata(p), rankdata(t))
+
+
+def causal_mask_auroc(mask_scores: np.ndarray, true_mask: np.ndarray) -> float:
+    """AUROC of the learned mask's values as scores for the true edges (pooled over agents)."""
+    scores = np.asarray(mask_scores, dtype=np.float64).reshape(-1)
+    truth = np.asarray(true_mask, dtype=bool).reshape(-1)
+    if scores.shape != truth.shape:
+        raise ValueError(f"causal_mask_auroc: shapes {np.shape(mask_scores)} and "
+                         f"{np.shape(true_mask)} differ")
+    pos, neg = truth.sum(), (~truth).sum()
+    if pos == 0 or neg == 0:
+        raise ValueError("causal_mask_auroc: the true mask needs both edges and non-edges")
+    ranks = rankdata(scores)
+    return float((ranks[truth].sum() - pos * (pos + 1) / 2) / (pos * neg))
+
+
+def return_r2(rewards: np.ndarray, episode_return: np.ndarray, mask: np.ndarray | None = None,
+              affine: bool = False) -> float:
+    """How well ``sum_t sum_n rewards`` explains Q: ``1 - SS_res / SS_tot``.
+
+    ``affine=True`` first fits ``a * sum + b`` (for rewards in other units, e.g. CAST's latent):
+    the result is then the squared Pearson correlation.
+    """
+    r = np.asarray(rewards, dtype=np.float64)
+    if mask is not None:
+        r = r * np.asarray(mask, dtype=bool)[..., None]
+    total = r.reshape(r.shape[0], -1).sum(axis=1)
+    q = np.asarray(episode_return, dtype=np.float64)
+    if affine:
+        return _pearson(total, q) ** 2
+    ss_tot = ((q - q.mean()) ** 2).sum()
+    return float(1 - ((q - total) ** 2).sum() / ss_tot) if ss_tot > 0 else float("nan")

@@ -1,0 +1,87 @@
+"""Torch modules of the CAST generative model (paper Eq. 3, Table A2)."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+
+def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int, slope: float) -> nn.Sequential:
+    """FC layers of sizes ``hidden`` with LeakyReLU after each, then a linear output layer."""
+    layers: list[nn.Module] = []
+    for width in hidden:
+        layers += [nn.Linear(in_dim, width), nn.LeakyReLU(slope)]
+        in_dim = width
+    layers.append(nn.Linear(in_dim, out_dim))
+    return nn.Sequential(*layers)
+
+
+def gaussian_kl(mu_q: torch.Tensor, logvar_q: torch.Tensor, mu_p: torch.Tensor,
+                logvar_p: torch.Tensor) -> torch.Tensor:
+    """Elementwise KL(N(mu_q, var_q) || N(mu_p, var_p))."""
+    return 0.5 * (logvar_p - logvar_q + (logvar_q.exp() + (mu_q - mu_p) ** 2) / logvar_p.exp() - 1)
+
+
+def gaussian_nll(x: torch.Tensor, mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
+    """Elementwise -log N(x; mu, exp(logvar))."""
+    return 0.5 * (logvar + (x - mu) ** 2 / logvar.exp() + math.log(2 * math.pi))
+
+
+class CASTNetworks(nn.Module):
+    """Phi_trans and Phi_inv = [phi_cau, phi_f, phi_enc, phi_g].
+
+    Per agent-step inputs (built by the model): ``x`` = standardised observation features
+    (``D`` or ``2D`` with the next observation), ``a`` = one-hot action, ``e`` = one-hot agent
+    index.
+
+    * ``phi_trans(x, a, e) -> r_tilde`` (Sec. 2.3): FC256-FC128-FC1.
+    * ``phi_cau``: free parameters ``[N, D]``; ``C = sigmoid(phi_cau)`` (Eq. A42).
+    * prior ``phi_f(C^n * x, a, e) -> (mu, logvar)`` of the latent individual reward r_t^n.
+    * encoder ``phi_enc(C^n * x, a, e, r_tilde_t) -> (mu, logvar)`` (r_tilde_t: all N agents).
+    * decoder ``phi_g(r_t) -> r_tilde_t`` (N -> N) with a learned per-agent log-variance.
+    """
+
+    def __init__(self, feat_dim: int, obs_dim: int, n_actions: int, n_agents: int, *,
+                 trans_hidden: tuple[int, ...], prior_hidden: tuple[int, ...],
+                 encoder_hidden: tuple[int, ...], decoder_hidden: tuple[int, ...],
+                 slope: float, mask_init_logit: float, decoder_logvar_init: float) -> None:
+        super().__init__()
+        self.obs_dim = obs_dim
+        ctx = feat_dim + n_actions + n_agents
+        self.phi_trans = mlp(ctx, trans_hidden, 1, slope)
+        self.phi_cau = nn.Parameter(torch.full((n_agents, obs_dim), float(mask_init_logit)))
+        self.phi_f = mlp(ctx, prior_hidden, 2, slope)
+        self.phi_enc = mlp(ctx + n_agents, encoder_hidden, 2, slope)
+        self.phi_g = mlp(n_agents, decoder_hidden, n_agents, slope)
+        self.decoder_logvar = nn.Parameter(torch.full((n_agents,), float(decoder_logvar_init)))
+
+    def inv_parameters(self) -> list[nn.Parameter]:
+        """Parameters of Phi_inv (everything except Phi_trans)."""
+        trans = {id(p) for p in self.phi_trans.parameters()}
+        return [p for p in self.parameters() if id(p) not in trans]
+
+    def transformed(self, x: torch.Tensor, a: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
+        """Phi_trans over ``[..., N, F]`` inputs -> ``[..., N]``."""
+        return self.phi_trans(torch.cat([x, a, e], dim=-1)).squeeze(-1)
+
+    def masked_context(self, x: torch.Tensor, a: torch.Tensor, e: torch.Tensor,
+                       c: torch.Tensor) -> torch.Tensor:
+        """``[C^n * x, a, e]``; the mask ``c [N, D]`` applies to each D-block of ``x``."""
+        reps = x.shape[-1] // self.obs_dim
+        return torch.cat([x * c.repeat(1, reps), a, e], dim=-1)
+
+    def prior(self, ctx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        out = self.phi_f(ctx)
+        return out[..., 0], out[..., 1]
+
+    def encoder(self, ctx: torch.Tensor, r_tilde: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``r_tilde [..., N]`` (one step, all agents) is broadcast to every agent's row."""
+        n = ctx.shape[-2]
+        rt = r_tilde.unsqueeze(-2).expand(*r_tilde.shape[:-1], n, r_tilde.shape[-1])
+        out = self.phi_enc(torch.cat([ctx, rt], dim=-1))
+        return out[..., 0], out[..., 1]
+
+    def decoder(self, r: torch.Tensor) -> torch.Tensor:
+        return self.phi_g(r)

@@ -1,0 +1,189 @@
+"""CAST library API: determinism, state round-trips, masking, input validation, metrics."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from cast_rllib.decomposition import (CASTConfig, CASTLinear, CASTModel, CATeam,
+                                      RewardDecomposer, TrajectoryBatch)
+from cast_rllib.decomposition.metrics import causal_mask_auroc, return_r2, spearman
+from cast_rllib.decomposition.synthetic import (collect_env_episodes, predator_prey_truth_mask,
+                                                synthetic_batch)
+
+
+def _small(seed: int = 0, **kw):
+    return synthetic_batch(200, horizon=6, n_agents=3, obs_dim=5, seed=seed, **kw)
+
+
+def _model(**kw) -> CASTModel:
+    return CASTModel(CASTConfig(obs_dim=5, n_actions=5, n_agents=3, batch_size=32, **kw))
+
+
+def _outputs(model, batch):
+    return (model.transformed_rewards(batch), model.individual_rewards(batch),
+            model.causal_mask(hard=False))
+
+
+def test_protocol() -> None:
+    for cls in (CASTModel, CASTLinear, CATeam):
+        assert isinstance(cls(CASTConfig(obs_dim=5, n_actions=5, n_agents=3)), RewardDecomposer)
+
+
+def test_same_seed_same_outputs_and_different_seed_differs() -> None:
+    batch, _ = _small()
+    a, b, c = _model(seed=3), _model(seed=3), _model(seed=4)
+    for m in (a, b, c):
+        info = m.fit(batch, trans_steps=15, inv_steps=15)
+    assert set(info) >= {"loss_trans", "loss_elbo", "val_loss_trans", "val_loss_elbo"}
+    for x, y in zip(_outputs(a, batch), _outputs(b, batch)):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(a.individual_rewards(batch), c.individual_rewards(batch))
+
+
+def test_state_round_trip_and_continued_training() -> None:
+    batch, _ = _small()
+    model = _model(seed=1)
+    model.fit(batch, trans_steps=10, inv_steps=10)
+    state = model.state_dict()
+    clone = _model(seed=99)
+    clone.load_state_dict(state)
+    for x, y in zip(_outputs(model, batch), _outputs(clone, batch)):
+        np.testing.assert_array_equal(x, y)
+    # Continuing after a restore equals continuing the original (optimisers, RNGs, stats).
+    model.fit(batch, trans_steps=5, inv_steps=5)
+    clone.fit(batch, trans_steps=5, inv_steps=5)
+    for x, y in zip(_outputs(model, batch), _outputs(clone, batch)):
+        np.testing.assert_array_equal(x, y)
+    with pytest.raises(ValueError, match="obs_dim"):
+        CASTModel(CASTConfig(obs_dim=6, n_actions=5, n_agents=3)).load_state_dict(state)
+    with pytest.raises(ValueError, match="method"):
+        CASTLinear(model.config).load_state_dict(state)
+
+
+def test_masked_steps_are_zero_in_every_output() -> None:
+    batch, _ = _small(variable_length=True)
+    assert not batch.mask.all()
+    for cls in (CASTModel, CASTLinear, CATeam):
+        model = cls(CASTConfig(obs_dim=5, n_actions=5, n_agents=3, batch_size=32))
+        model.fit(batch, trans_steps=5, inv_steps=5)
+        for out in (model.transformed_rewards(batch), model.individual_rewards(batch),
+                    model.redistribute(batch)):
+            assert out.shape == (200, 6, 3)
+            assert np.all(out[~batch.mask] == 0)
+            assert np.isfinite(out).all()
+
+
+def test_use_next_obs() -> None:
+    batch, _ = _small()
+    nxt = TrajectoryBatch(batch.obs, batch.actions, batch.episode_return, batch.mask,
+                          next_obs=np.roll(batch.obs, -1, axis=1))
+    model = _model(use_next_obs=True)
+    model.fit(nxt, trans_steps=3, inv_steps=3)
+    assert model.individual_rewards(nxt).shape == (200, 6, 3)
+    with pytest.raises(ValueError, match="next_obs: required"):
+        model.fit(batch)
+
+
+def _arrays(b=4, t=5, n=3, d=5):
+    rng = np.random.default_rng(0)
+    return dict(obs=rng.normal(size=(b, t, n, d)).astype(np.float32),
+                actions=rng.integers(0, 5, (b, t, n)),
+                episode_return=rng.normal(size=b).astype(np.float32),
+                mask=np.ones((b, t), dtype=bool))
+
+
+def _with(**changes):
+    arrays = _arrays()
+    for key, fn in changes.items():
+        arrays[key] = fn(arrays[key])
+    return arrays
+
+
+def _nan_at_first(x):
+    x = x.copy()
+    x.flat[0] = np.nan
+    return x
+
+
+@pytest.mark.parametrize("arrays, match", [
+    (_with(actions=lambda a: a[:, :3]), "actions must have shape"),
+    (_with(episode_return=lambda q: q[:3]), "episode_return must have shape"),
+    (_with(mask=lambda m: m[:, :2]), "mask must have shape"),
+    (_with(obs=_nan_at_first), "obs contains NaN or inf"),
+    (_with(episode_return=lambda q: np.where(np.arange(4) == 2, np.inf, q)),
+     "episode_return contains NaN or inf"),
+    (_with(actions=lambda a: a.astype(np.float32)), "actions must be integers"),
+    (_with(obs=lambda o: o[:0], actions=lambda a: a[:0], episode_return=lambda q: q[:0],
+           mask=lambda m: m[:0]), "non-empty"),
+    (_with(mask=lambda m: np.where(np.arange(4)[:, None] == 1, False, m)), "no real step"),
+    (_with(mask=lambda m: np.tile([True, False, True, True, True], (4, 1))), "prefix"),
+    (_with(obs=lambda o: o[..., 0]), "obs must have 4 dimensions"),
+])
+def test_bad_batches_raise(arrays, match) -> None:
+    with pytest.raises(ValueError, match=match):
+        TrajectoryBatch(**arrays)
+
+
+def test_model_rejects_incompatible_batches() -> None:
+    model = _model()
+    arrays = _arrays()
+    arrays["actions"] = arrays["actions"].copy()
+    arrays["actions"][0, 0, 0] = 7
+    with pytest.raises(ValueError, match=r"actions: values must lie in 0..4"):
+        model.fit(TrajectoryBatch(**arrays))
+    with pytest.raises(ValueError, match="obs: last dimension is 6"):
+        model.fit(TrajectoryBatch(**_arrays(d=6)))
+    with pytest.raises(ValueError, match="obs: 2 agents"):
+        model.individual_rewards(TrajectoryBatch(**_arrays(n=2)))
+    with pytest.raises(ValueError, match="TrajectoryBatch"):
+        model.fit({"obs": 1})
+
+
+@pytest.mark.parametrize("kw, match", [({"sign": 0}, "sign must be"), ({"n_agents": 0}, "n_agents"),
+                                       ({"val_fraction": 0.7}, "val_fraction")])
+def test_bad_config_raises(kw, match) -> None:
+    with pytest.raises(ValueError, match=match):
+        CASTConfig(**{"obs_dim": 5, "n_actions": 5, "n_agents": 3, **kw})
+    with pytest.raises(ValueError, match="unknown CASTConfig key"):
+        CASTConfig.from_dict({"obs_dim": 5, "n_actions": 5, "n_agents": 3, "lr": 1.0})
+
+
+def test_metrics_on_known_values() -> None:
+    rng = np.random.default_rng(0)
+    true = rng.normal(size=(20, 5, 3))
+    assert spearman(np.exp(true), true) == pytest.approx(1.0)
+    assert spearman(-true, true) == pytest.approx(-1.0)
+    assert abs(spearman(rng.normal(size=true.shape), true)) < 0.2
+    np.testing.assert_allclose(spearman(true * [1, -1, 1], true, per_agent=True), [1, -1, 1])
+    mask = np.ones((20, 5), dtype=bool)
+    mask[:, 3:] = False
+    noisy = np.where(mask[..., None], true, rng.normal(size=true.shape))
+    assert spearman(noisy, true, mask) == pytest.approx(1.0)
+    truth = np.array([[True, False, False], [False, True, False]])
+    assert causal_mask_auroc(truth * 0.9 + 0.05, truth) == 1.0
+    assert causal_mask_auroc(1 - truth * 0.9, truth) == 0.0
+    q = true.sum(axis=(1, 2))
+    assert return_r2(true, q) == pytest.approx(1.0)
+    assert return_r2(3 * true, q, affine=True) == pytest.approx(1.0)
+    assert return_r2(3 * true, q) < 0
+
+
+def test_env_loader_matches_env_truth() -> None:
+    batch, truth = collect_env_episodes(6, seed=0, n_predators=3, variant="nonlinear")
+    assert batch.obs.shape == (6, 25, 3, 16) and batch.next_obs.shape == (6, 25, 3, 16)
+    np.testing.assert_allclose(batch.episode_return, truth.team.sum(axis=1), rtol=1e-5)
+    np.testing.assert_array_equal(batch.obs[:, 1:], batch.next_obs[:, :-1])
+    mask = predator_prey_truth_mask(3, 1, 2)
+    assert mask.shape == (3, 16) and mask[:, 12:14].all() and mask.sum() == 6
+    np.testing.assert_array_equal(truth.causal_mask, mask)
+
+
+def test_decomposition_does_not_import_ray() -> None:
+    code = ("import sys, cast_rllib.decomposition, cast_rllib.decomposition.synthetic, "
+            "cast_rllib.decomposition.metrics; "
+            "assert not [m for m in sys.modules if m == 'ray' or m.startswith('ray.')], 'ray'")
+    subprocess.run([sys.executable, "-c", code], check=True)
