@@ -1,4 +1,4 @@
-"""``cast-rllib`` command line: ``demo`` (env rollout summary)."""
+"""``cast-rllib`` command line: ``train`` (one PPO run with reward redistribution), ``demo``."""
 
 from __future__ import annotations
 
@@ -45,9 +45,34 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    from cast_rllib.training import TrainArgs, train
+
+    train(TrainArgs(n_predators=args.n_predators, variant=args.variant, method=args.method,
+                    sign=args.sign, seed=args.seed, iterations=args.iterations,
+                    checkpoint_dir=args.checkpoint_dir, checkpoint_every=args.checkpoint_every,
+                    resume=args.resume, output=args.output))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
+    from cast_rllib.connectors.methods import all_methods
+
     parser = argparse.ArgumentParser(prog="cast-rllib", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
+    tr = sub.add_parser("train", help="train shared-parameter PPO predators with a method")
+    tr.add_argument("--n-predators", type=int, default=3)
+    tr.add_argument("--variant", choices=["linear", "nonlinear"], default="nonlinear")
+    tr.add_argument("--method", choices=all_methods(), default="cast")
+    tr.add_argument("--sign", type=int, choices=[1, -1], default=1)
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--iterations", type=int, default=200)
+    tr.add_argument("--checkpoint-dir", default=None)
+    tr.add_argument("--checkpoint-every", type=int, default=10)
+    tr.add_argument("--resume", action="store_true", help="continue from --checkpoint-dir")
+    tr.add_argument("--output", choices=["text", "json"], default="text",
+                    help="json: one JSON object per iteration on stdout")
+    tr.set_defaults(func=_train)
     demo = sub.add_parser("demo", help="roll out random predators and print a summary")
     demo.add_argument("--n-predators", type=int, default=3)
     demo.add_argument("--variant", choices=["linear", "nonlinear"], default="nonlinear")
@@ -65,6 +90,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as err:
         print(f"cast-rllib: error: {err}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        return 130
 
 
 if __name__ == "__main__":

@@ -17,3 +17,28 @@ def test_demo_json(capsys) -> None:
 def test_demo_bad_input(capsys) -> None:
     assert main(["demo", "--n-predators", "0"]) == 2
     assert "n_predators must be an integer >= 1" in capsys.readouterr().err
+
+
+def test_train_json_checkpoint_and_resume(tmp_path, monkeypatch, capsys) -> None:
+    """Two iterations with checkpoints, then --resume to four: one JSON row per iteration."""
+    import cast_rllib.training as training
+    from rllib_helpers import TINY_PPO
+
+    real = training.cast_ppo_config
+    monkeypatch.setattr(training, "cast_ppo_config", lambda *a, **k: real(
+        *a, ppo={**TINY_PPO, "evaluation_interval": 1, "evaluation_episodes": 2},
+        redistribution={"warmup_episodes": 8, "fit_every": 1, "trans_steps": 2, "inv_steps": 2,
+                        "decomposer": {"batch_size": 16}}, **k))
+    ckpt = str(tmp_path / "run")
+    common = ["train", "--method", "cast", "--checkpoint-dir", ckpt, "--checkpoint-every", "1",
+              "--output", "json"]
+    assert main(common + ["--iterations", "2"]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [r["iteration"] for r in rows] == [1, 2]
+    assert rows[-1]["decomposition/loss_trans"] is not None
+    assert main(common + ["--iterations", "2"]) == 2  # refuses to overwrite without --resume
+    assert "already holds a checkpoint" in capsys.readouterr().err
+    assert main(common + ["--iterations", "4", "--resume"]) == 0
+    rows = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    assert [r["iteration"] for r in rows] == [3, 4]
+    assert main(["train", "--resume", "--checkpoint-dir", str(tmp_path / "none")]) == 2

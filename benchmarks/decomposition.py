@@ -1,0 +1,124 @@
+"""CAST decomposition benchmark: fit throughput and recovery quality (prints markdown tables).
+
+1. Fit throughput (trajectories/s) of Phi_trans and Phi_inv updates, N = 3/6/15 (env shapes).
+2. Synthetic nonlinear mixture: Spearman vs fitting steps, CAST vs CAST-L.
+3. Random-policy Predator-Prey episodes, N = 3/6/15, linear and nonlinear, with and without
+   ``use_next_obs``: pooled |Spearman| on held-out episodes of CAST (latent r) and CAST-L
+   (Phi_trans's r_tilde) against the true individual reward, and the causal-mask AUROC.
+4. N=3 nonlinear: Spearman vs number of training episodes.
+
+Spearman is |rho| (the sign is not identifiable). Ground truth is used for these metrics only.
+
+    python benchmarks/decomposition.py [--threads 1] [--scale 1.0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from cast_rllib.decomposition import CASTConfig, CASTModel, TrajectoryBatch
+from cast_rllib.decomposition.metrics import causal_mask_auroc, spearman
+from cast_rllib.decomposition.synthetic import collect_env_episodes, synthetic_batch
+from cast_rllib.envs import PredatorPreyEnv
+
+
+def fit_throughput(n_agents: int, batch_size: int = 512, steps: int = 10) -> tuple[float, float]:
+    obs_dim = PredatorPreyEnv(n_predators=n_agents).observation_space("predator_0").shape[0]
+    rng = np.random.default_rng(0)
+    b = 2 * batch_size
+    batch = TrajectoryBatch(rng.normal(size=(b, 25, n_agents, obs_dim)).astype(np.float32),
+                            rng.integers(0, 5, (b, 25, n_agents)),
+                            rng.normal(size=b).astype(np.float32))
+    model = CASTModel(CASTConfig(obs_dim=obs_dim, n_actions=5, n_agents=n_agents,
+                                 batch_size=batch_size, val_fraction=0.0))
+    model.fit(batch, trans_steps=2, inv_steps=2)
+    t0 = time.perf_counter()
+    model.fit(batch, trans_steps=steps, inv_steps=0)
+    t1 = time.perf_counter()
+    model.fit(batch, trans_steps=0, inv_steps=steps)
+    t2 = time.perf_counter()
+    return steps * batch_size / (t1 - t0), steps * batch_size / (t2 - t1)
+
+
+def evaluate(model: CASTModel, test: TrajectoryBatch, truth) -> tuple[float, float, float]:
+    cast = abs(spearman(model.individual_rewards(test), truth.individual, test.mask))
+    cast_l = abs(spearman(model.transformed_rewards(test), truth.individual, test.mask))
+    auroc = causal_mask_auroc(model.causal_mask(hard=False), truth.causal_mask)
+    return cast, cast_l, auroc
+
+
+def fit_and_evaluate(train, test, truth, trans_steps: int, inv_steps: int, chunks: int = 4,
+                     use_next_obs: bool = False, seed: int = 0, batch_size: int = 128):
+    model = CASTModel(CASTConfig(obs_dim=train.obs_dim, n_actions=5, n_agents=train.n_agents,
+                                 seed=seed, batch_size=batch_size, use_next_obs=use_next_obs))
+    start = time.perf_counter()
+    for _ in range(chunks):
+        model.fit(train, trans_steps=trans_steps // chunks, inv_steps=inv_steps // chunks)
+    return (*evaluate(model, test, truth), time.perf_counter() - start)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--scale", type=float, default=1.0, help="multiplies episodes and steps")
+    ap.add_argument("--sections", default="1234")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    s = args.scale
+    print(f"torch threads: {args.threads}, scale {s}\n")
+
+    if "1" in args.sections:
+        print("## 1. Fit throughput (batch 512 trajectories of 25 steps)\n")
+        print("| N | obs dim | Phi_trans traj/s | Phi_inv traj/s |\n|---|---|---|---|")
+        for n in (3, 6, 15):
+            tr, inv = fit_throughput(n)
+            d = PredatorPreyEnv(n_predators=n).observation_space("predator_0").shape[0]
+            print(f"| {n} | {d} | {tr:,.0f} | {inv:,.0f} |", flush=True)
+
+    if "2" in args.sections:
+        print("\n## 2. Synthetic nonlinear mixture (N=3, D=8, T=10, 3000 episodes, batch 128)\n")
+        print("| updates (trans = inv) | CAST | CAST-L | mask AUROC |\n|---|---|---|---|")
+        train, _ = synthetic_batch(3000, horizon=10, mixture="nonlinear", seed=0)
+        test, truth = synthetic_batch(500, horizon=10, mixture="nonlinear", seed=1)
+        model = CASTModel(CASTConfig(obs_dim=8, n_actions=5, n_agents=3, batch_size=128))
+        done = 0
+        for target in (100, 250, 500, 1000, 2000):
+            model.fit(train, trans_steps=target - done, inv_steps=target - done)
+            done = target
+            cast, cast_l, auroc = evaluate(model, test, truth)
+            print(f"| {target} | {cast:.3f} | {cast_l:.3f} | {auroc:.3f} |", flush=True)
+
+    if "3" in args.sections or "4" in args.sections:
+        print("\n## 3. Random-policy Predator-Prey episodes (held-out 500 episodes, batch 128)\n")
+        print("| N | variant | train episodes | updates trans/inv | next obs | CAST | CAST-L "
+              "| mask AUROC | fit s |\n|---|---|---|---|---|---|---|---|---|")
+        plan = {3: (14000, 4000, 2000), 6: (5000, 2000, 1000), 15: (2000, 1000, 500)}
+        for n, (episodes, trans, inv) in plan.items():
+            episodes, trans, inv = int(episodes * s), int(trans * s), int(inv * s)
+            for variant in ("linear", "nonlinear"):
+                train, _ = collect_env_episodes(episodes, seed=0, n_predators=n, variant=variant)
+                test, truth = collect_env_episodes(500, seed=1, n_predators=n, variant=variant)
+                for next_obs in ((False, True) if n == 3 else (True,)):
+                    if "3" not in args.sections:
+                        continue
+                    cast, cast_l, auroc, secs = fit_and_evaluate(
+                        train, test, truth, trans, inv, use_next_obs=next_obs)
+                    print(f"| {n} | {variant} | {episodes} | {trans}/{inv} | {next_obs} "
+                          f"| {cast:.3f} | {cast_l:.3f} | {auroc:.3f} | {secs:.0f} |", flush=True)
+                if n == 3 and variant == "nonlinear" and "4" in args.sections:
+                    print("\n## 4. N=3 nonlinear, next obs: Spearman vs training episodes\n")
+                    print("| episodes | CAST | CAST-L | mask AUROC |\n|---|---|---|---|")
+                    for k in (3000, 7000):
+                        k = int(k * s)
+                        cast, cast_l, auroc, _ = fit_and_evaluate(
+                            train.select(np.arange(k)), test, truth, trans, inv, use_next_obs=True)
+                        print(f"| {k} | {cast:.3f} | {cast_l:.3f} | {auroc:.3f} |", flush=True)
+                    print()
+
+
+if __name__ == "__main__":
+    main()

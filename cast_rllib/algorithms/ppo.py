@@ -1,0 +1,130 @@
+"""``cast_ppo_config``: shared-parameter PPO on episodic returns with reward redistribution.
+
+Returns an ordinary RLlib ``PPOConfig`` (new API stack) that users may modify and point at any
+registered multi-agent env with episodic returns before ``build_algo()``. All agents map to one
+shared module (paper 2.4: "let all the agents share the same policy"); the learner is
+:class:`~cast_rllib.connectors.CASTPPOTorchLearner`, whose connector rewrites the rewards
+before GAE and the PPO loss (Eq. 6).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from ray.rllib.algorithms.ppo import PPOConfig
+
+from cast_rllib.algorithms.metrics import CASTMetricsCallback
+from cast_rllib.connectors import CASTPPOTorchLearner, RedistributionConfig
+from cast_rllib.connectors.learner import STATE_KEY
+from cast_rllib.connectors.methods import check_method
+from cast_rllib.envs import ENV_NAME, register
+
+SHARED_MODULE = "shared"
+
+
+@dataclass
+class PPOSettings:
+    """PPO and sampling settings (paper Table A3 / App. I.4 where given; the rest ours)."""
+
+    lr: float = 1e-4  # Table A3: Phi_pi learning rate
+    gamma: float = 1.0  # I.4: discount factor 1.00
+    lambda_: float = 0.95  # ours (paper silent)
+    train_batch_size: int = 2000  # I.4: 2e3 env steps per iteration (80 episodes of 25)
+    minibatch_size: int = 250  # ours: best throughput/quality on 2 CPUs (notes §8)
+    num_epochs: int = 5  # ours (notes §8)
+    entropy_coeff: float = 0.01  # ours
+    # The only reward may be a large terminal Q: never clip the value loss (notes §2, §9).
+    vf_clip_param: float = math.inf
+    hidden: tuple[int, ...] = (64, 64)  # Table A2: policy/critic FC64-FC64
+    num_env_runners: int = 0  # 0: sample in the trainer process (fits 2 CPUs, notes §7-8)
+    num_envs_per_env_runner: int = 10  # batched inference: the main throughput lever
+    evaluation_interval: int = 1  # I.4: "validation is performed per training epoch"
+    evaluation_episodes: int = 30  # Table A3: evaluation episodes
+    evaluation_explore: bool = False  # greedy evaluation policy
+
+
+def cast_ppo_config(n_predators: int = 3, variant: str = "nonlinear", method: str = "cast",
+                    sign: int = 1, seed: int = 0, *, env: str | None = None,
+                    env_config: dict[str, Any] | None = None,
+                    ppo: PPOSettings | dict[str, Any] | None = None,
+                    redistribution: dict[str, Any] | None = None, **overrides: Any) -> PPOConfig:
+    """A ready-to-build ``PPOConfig`` for ``method`` on episodic Predator-Prey (or ``env``).
+
+    Args:
+        n_predators, variant: Predator-Prey settings (ignored when ``env`` is given).
+        method: ``cast``, ``cast_l``, ``ca_t``, ``gt``, ``gt_trans``, ``gt_team``, ``episodic``
+            (and any method registered with ``cast_rllib.connectors.register_method``).
+        sign: +1 / -1, multiplies learned rewards (paper 2.4).
+        seed: reaches the env (``env_config["seed"]``), torch/RLlib (``debugging(seed)``) and
+            the decomposer.
+        env, env_config: another registered multi-agent env and its config.
+        ppo: :class:`PPOSettings` overrides.
+        redistribution: :class:`~cast_rllib.connectors.RedistributionConfig` overrides
+            (buffer size, warm-up, fit frequency, decomposer options, ...).
+        **overrides: top-level ``AlgorithmConfig`` attributes, set with
+            ``config.update_from_dict`` (unknown keys raise ``ValueError``).
+    """
+    check_method(method)
+    settings = _settings(ppo)
+    red = RedistributionConfig.from_dict({**(redistribution or {}), "method": method,
+                                          "sign": sign, "seed": seed})
+    if env is None:
+        register()
+        env = ENV_NAME
+        env_config = {"n_predators": n_predators, "variant": variant, "reward_mode": "episodic",
+                      **(env_config or {})}
+    env_config = {**(env_config or {}), "seed": seed}
+    config = (
+        PPOConfig()
+        .environment(env, env_config=env_config, disable_env_checking=True)
+        .env_runners(num_env_runners=settings.num_env_runners,
+                     num_envs_per_env_runner=settings.num_envs_per_env_runner,
+                     batch_mode="complete_episodes")
+        .multi_agent(policies={SHARED_MODULE},
+                     policy_mapping_fn=lambda agent_id, episode, **kw: SHARED_MODULE)
+        .rl_module(model_config={"fcnet_hiddens": list(settings.hidden),
+                                 "vf_share_layers": False})
+        .training(lr=settings.lr, gamma=settings.gamma, lambda_=settings.lambda_,
+                  train_batch_size_per_learner=settings.train_batch_size,
+                  minibatch_size=settings.minibatch_size, num_epochs=settings.num_epochs,
+                  entropy_coeff=settings.entropy_coeff, vf_clip_param=settings.vf_clip_param)
+        .learners(num_learners=0, learner_class=CASTPPOTorchLearner,
+                  learner_config_dict={STATE_KEY: red.to_dict()})
+        .evaluation(evaluation_interval=settings.evaluation_interval or None,
+                    evaluation_duration=settings.evaluation_episodes,
+                    evaluation_duration_unit="episodes",
+                    evaluation_config={"explore": settings.evaluation_explore})
+        .callbacks(CASTMetricsCallback)
+        .debugging(seed=seed)
+    )
+    if overrides:
+        unknown = sorted(k for k in overrides if not hasattr(config, k))
+        if unknown:
+            raise ValueError(f"unknown AlgorithmConfig override(s) {unknown}")
+        config.update_from_dict(overrides)
+    validate_config(config)
+    return config
+
+
+def validate_config(config: PPOConfig) -> None:
+    """Refuse settings under which episodes could be fragmented or the decomposer split."""
+    if config.batch_mode != "complete_episodes":
+        raise ValueError(
+            f"batch_mode={config.batch_mode!r} would hand episode fragments to the reward "
+            "redistribution; use batch_mode='complete_episodes'")
+    if (config.num_learners or 0) > 1:
+        raise ValueError(f"num_learners={config.num_learners}: reward redistribution "
+                         "supports 0 or 1 learners (one decomposer over all episodes)")
+
+
+def _settings(ppo: PPOSettings | dict[str, Any] | None) -> PPOSettings:
+    if ppo is None or isinstance(ppo, PPOSettings):
+        return ppo or PPOSettings()
+    allowed = {f.name for f in dataclasses.fields(PPOSettings)}
+    unknown = sorted(set(ppo) - allowed)
+    if unknown:
+        raise ValueError(f"unknown PPO setting(s) {unknown}; allowed: {sorted(allowed)}")
+    return PPOSettings(**ppo)

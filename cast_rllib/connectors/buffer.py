@@ -1,0 +1,94 @@
+"""A bounded FIFO buffer of complete trajectories (paper: the generative model's replay buffer)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cast_rllib.decomposition import TrajectoryBatch
+
+
+class TrajectoryBuffer:
+    """Ring buffer of ``capacity`` episodes; the oldest are overwritten first.
+
+    Stores ``T + 1`` observations per episode (``next_obs`` is a view of the same array), the
+    actions and Q. The horizon grows if a longer episode arrives (shorter ones are padded).
+    """
+
+    def __init__(self, capacity: int) -> None:
+        if capacity < 1:
+            raise ValueError(f"buffer capacity must be >= 1, got {capacity}")
+        self.capacity = int(capacity)
+        self.size = 0
+        self._next = 0
+        self._obs: np.ndarray | None = None  # [C, T+1, N, D]
+        self._actions: np.ndarray | None = None  # [C, T, N]
+        self._q = np.zeros(self.capacity, dtype=np.float32)
+        self._lengths = np.zeros(self.capacity, dtype=np.int64)
+
+    def __len__(self) -> int:
+        return self.size
+
+    def add(self, batch: TrajectoryBatch) -> None:
+        b, t, n, d = batch.obs.shape
+        if self._obs is None:
+            self._obs = np.zeros((self.capacity, t + 1, n, d), dtype=np.float32)
+            self._actions = np.zeros((self.capacity, t, n), dtype=np.int64)
+        elif self._obs.shape[2:] != (n, d):
+            raise ValueError(f"buffer holds episodes of {self._obs.shape[2:]} (agents, obs dim), "
+                             f"got {(n, d)}")
+        elif t > self._actions.shape[1]:
+            self._grow(t)
+        t_buf = self._actions.shape[1]
+        next_obs = batch.next_obs if batch.next_obs is not None else batch.obs
+        for start in range(0, b, self.capacity):  # a batch larger than the buffer keeps its tail
+            chunk = slice(start, min(b, start + self.capacity))
+            k = chunk.stop - chunk.start
+            slots = (self._next + np.arange(k)) % self.capacity
+            obs = np.zeros((k, t_buf + 1, n, d), dtype=np.float32)
+            obs[:, :t] = batch.obs[chunk]
+            lengths = batch.lengths[chunk]
+            # the observation after the last real step
+            obs[np.arange(k), lengths] = next_obs[chunk][np.arange(k), lengths - 1]
+            acts = np.zeros((k, t_buf, n), dtype=np.int64)
+            acts[:, :t] = np.where(batch.mask[chunk][..., None], batch.actions[chunk], 0)
+            self._obs[slots] = obs
+            self._actions[slots] = acts
+            self._q[slots] = batch.episode_return[chunk]
+            self._lengths[slots] = lengths
+            self._next = int((self._next + k) % self.capacity)
+            self.size = min(self.capacity, self.size + k)
+
+    def _grow(self, t: int) -> None:
+        obs = np.zeros(self._obs.shape[:1] + (t + 1,) + self._obs.shape[2:], dtype=np.float32)
+        obs[:, : self._obs.shape[1]] = self._obs
+        acts = np.zeros((self.capacity, t) + self._actions.shape[2:], dtype=np.int64)
+        acts[:, : self._actions.shape[1]] = self._actions
+        self._obs, self._actions = obs, acts
+
+    def as_batch(self) -> TrajectoryBatch:
+        """All stored episodes as one batch (views, no copy of the observations)."""
+        if self.size == 0 or self._obs is None:
+            raise ValueError("the trajectory buffer is empty")
+        s, t = self.size, self._actions.shape[1]
+        mask = np.arange(t)[None, :] < self._lengths[:s, None]
+        return TrajectoryBatch(obs=self._obs[:s, :t], actions=self._actions[:s],
+                               episode_return=self._q[:s], mask=mask, next_obs=self._obs[:s, 1:])
+
+    def state_dict(self) -> dict:
+        s = self.size
+        return {
+            "capacity": self.capacity, "size": s, "next": self._next,
+            "obs": None if self._obs is None else self._obs[:s].copy(),
+            "actions": None if self._actions is None else self._actions[:s].copy(),
+            "q": self._q[:s].copy(), "lengths": self._lengths[:s].copy(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        self.__init__(state["capacity"])
+        s = int(state["size"])
+        if state["obs"] is not None:
+            self._obs = np.zeros((self.capacity,) + state["obs"].shape[1:], dtype=np.float32)
+            self._actions = np.zeros((self.capacity,) + state["actions"].shape[1:], dtype=np.int64)
+            self._obs[:s], self._actions[:s] = state["obs"], state["actions"]
+        self._q[:s], self._lengths[:s] = state["q"], state["lengths"]
+        self.size, self._next = s, int(state["next"])

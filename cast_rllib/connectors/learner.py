@@ -1,0 +1,54 @@
+"""``CASTPPOTorchLearner``: PPO's torch Learner with the reward redistribution installed.
+
+RLlib 2.61's Learner neither checkpoints learner connectors nor lets a config-level connector
+see raw episodes (``rllib-2.61`` notes §1, §4), so this subclass
+
+* inserts :class:`RewardRedistribution` *before* ``AddOneTsToEpisodesAndTruncate`` (raw T-step
+  episodes; GAE later reads the rewritten rewards) and asserts the resulting order;
+* adds the connector's state (decomposer weights, optimisers, normaliser statistics, counters
+  and, optionally, the trajectory buffer) to ``get_state``/``set_state``, hence to every
+  algorithm checkpoint.
+
+Options come from ``config.learner_config_dict["reward_redistribution"]``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ray.rllib.algorithms.ppo.torch.ppo_torch_learner import PPOTorchLearner
+from ray.rllib.connectors.learner import AddOneTsToEpisodesAndTruncate
+
+from cast_rllib.connectors.reward_redistribution import RewardRedistribution
+
+STATE_KEY = "reward_redistribution"
+
+
+class CASTPPOTorchLearner(PPOTorchLearner):
+    """PPO learner whose rewards come from a :class:`RewardRedistribution` piece."""
+
+    def build(self) -> None:
+        super().build()
+        if self.config.num_learners > 1:
+            raise ValueError(
+                f"reward redistribution supports num_learners 0 or 1 (one decomposer fitted on "
+                f"all episodes), got num_learners={self.config.num_learners}: with several "
+                "Learners each would see only its shard of the episodes")
+        options: dict[str, Any] = dict(self.config.learner_config_dict.get(STATE_KEY, {}))
+        self.reward_redistribution = RewardRedistribution(config=options)
+        pipeline = self._learner_connector
+        pipeline.insert_before(AddOneTsToEpisodesAndTruncate, self.reward_redistribution)
+        names = [type(c).__name__ for c in pipeline.connectors]
+        if names.index("RewardRedistribution") + 1 != names.index("AddOneTsToEpisodesAndTruncate"):
+            raise RuntimeError(f"RewardRedistribution was not placed before AddOneTs: {names}")
+
+    def get_state(self, components=None, *, not_components=None, **kwargs) -> dict[str, Any]:
+        state = super().get_state(components, not_components=not_components, **kwargs)
+        if self._check_component(STATE_KEY, components, not_components):
+            state[STATE_KEY] = self.reward_redistribution.get_state()
+        return state
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        super().set_state(state)
+        if STATE_KEY in state:
+            self.reward_redistribution.set_state(state[STATE_KEY])

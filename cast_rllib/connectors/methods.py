@@ -1,0 +1,53 @@
+"""The ``method`` switch of the reward redistribution (paper Sec. 3.2 / Fig. A2 ablations).
+
+* learned decomposers (fitted on episodes from Q alone): ``cast`` (iVAE latent r),
+  ``cast_l`` (Phi_trans's r_tilde), ``ca_t`` (per-step team sum of r_tilde to every agent);
+* ground truth from the env's infos (ablations, never a reward model): ``gt`` (individual r),
+  ``gt_trans`` (transformed r_tilde), ``gt_team`` (team reward R_t to every agent);
+* ``episodic``: no rewrite, PPO sees the env's Q at the last step (no decomposition).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from cast_rllib.decomposition import CASTConfig, CASTLinear, CASTModel, CATeam, RewardDecomposer
+
+DecomposerFactory = Callable[[int, int, int, int, dict], RewardDecomposer]
+
+
+def _cast_factory(cls: type[CASTModel]) -> DecomposerFactory:
+    def make(obs_dim: int, n_actions: int, n_agents: int, seed: int, options: dict):
+        return cls(CASTConfig.from_dict({**options, "obs_dim": obs_dim, "n_actions": n_actions,
+                                         "n_agents": n_agents, "seed": seed}))
+    return make
+
+
+LEARNED: dict[str, DecomposerFactory] = {
+    "cast": _cast_factory(CASTModel),
+    "cast_l": _cast_factory(CASTLinear),
+    "ca_t": _cast_factory(CATeam),
+}
+GROUND_TRUTH: dict[str, str] = {  # method -> info key
+    "gt": "individual_reward",
+    "gt_trans": "transformed_reward",
+    "gt_team": "team_reward",
+}
+PASSTHROUGH = ("episodic",)
+METHODS = tuple(LEARNED) + tuple(GROUND_TRUTH) + PASSTHROUGH
+
+
+def register_method(name: str, factory: DecomposerFactory) -> None:
+    """Add a learned decomposer (e.g. STAS) under ``name``."""
+    if name in GROUND_TRUTH or name in PASSTHROUGH:
+        raise ValueError(f"method name {name!r} is reserved")
+    LEARNED[name] = factory
+
+
+def all_methods() -> tuple[str, ...]:
+    return tuple(LEARNED) + tuple(GROUND_TRUTH) + PASSTHROUGH
+
+
+def check_method(method: str) -> None:
+    if method not in all_methods():
+        raise ValueError(f"method must be one of {all_methods()}, got {method!r}")

@@ -1,0 +1,206 @@
+"""``RewardRedistribution``: a learner ``ConnectorV2`` that drives any ``RewardDecomposer``.
+
+Placed before RLlib's ``AddOneTsToEpisodesAndTruncate`` (so it sees the raw T-step episodes,
+and GAE later reads the rewritten rewards; ``rllib-2.61`` notes §1), on each learner update it
+
+1. converts the iteration's complete episodes to a :class:`TrajectoryBatch` (observations,
+   actions, next observations and the env's episodic return Q; **never the infos**) and
+   appends them to a bounded FIFO trajectory buffer (paper: ``Phi_m`` replay buffer);
+2. after ``warmup_episodes`` and then every ``fit_every`` iterations (Algorithm 1's M) fits the
+   decomposer on the buffer (``trans_steps`` + ``inv_steps`` updates on minibatches);
+3. rewrites every agent's reward at steps ``0..T-1`` with ``sign * redistribute(batch)``; the
+   artificial bootstrap step that PPO appends afterwards keeps reward 0. Until the first fit,
+   the env's rewards (Q at the last step) are left as they are.
+
+Ground-truth methods (``gt``, ``gt_trans``, ``gt_team``) copy the env's infos instead, and
+``episodic`` rewrites nothing. The infos are also read, after the rewrite, for the live
+recovery metric (Spearman against the true individual reward) and nothing else.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from ray.rllib.connectors.connector_v2 import ConnectorV2
+from ray.rllib.core import ALL_MODULES
+
+from cast_rllib.connectors.buffer import TrajectoryBuffer
+from cast_rllib.connectors.episodes import EpisodeArrays, episodes_to_arrays, write_rewards
+from cast_rllib.connectors.methods import GROUND_TRUTH, LEARNED, check_method
+from cast_rllib.decomposition.metrics import spearman
+
+METRIC_PREFIX = "decomposition/"
+
+
+@dataclass
+class RedistributionConfig:
+    """Options of :class:`RewardRedistribution` (paper values marked; the rest is ours)."""
+
+    method: str = "cast"
+    sign: int = 1  # policy-side sign of learned rewards (paper 2.4: try both)
+    # Paper: up to 2e6 trajectories. Ours: 10k episodes (~100 MB at N=3, 1.9 GB at N=15).
+    buffer_size: int = 10_000
+    warmup_episodes: int = 160  # paper I.4: 4e3 warm-up time steps = 160 episodes of 25
+    fit_every: int = 10  # iterations between fits (Algorithm 1's M; Table A3's value is lost)
+    trans_steps: int = 50  # Table A3: Phi_trans train_batches
+    inv_steps: int = 60  # Table A3: Phi_inv train_batches
+    seed: int = 0
+    decomposer: dict[str, Any] = field(default_factory=dict)  # e.g. CASTConfig overrides
+    checkpoint_buffer: bool = True  # put the buffer in checkpoints (exact resume)
+
+    def __post_init__(self) -> None:
+        check_method(self.method)
+        if self.sign not in (1, -1):
+            raise ValueError(f"sign must be +1 or -1, got {self.sign!r}")
+        for name in ("buffer_size", "fit_every"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        for name in ("warmup_episodes", "trans_steps", "inv_steps"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any] | None) -> "RedistributionConfig":
+        values = dict(values or {})
+        allowed = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - allowed)
+        if unknown:
+            raise ValueError(f"unknown reward-redistribution key(s) {unknown}; allowed: "
+                             f"{sorted(allowed)}")
+        return cls(**values)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+class RewardRedistribution(ConnectorV2):
+    """Learner connector piece; see the module docstring."""
+
+    def __init__(self, input_observation_space=None, input_action_space=None, *,
+                 config: dict[str, Any] | RedistributionConfig | None = None, **kwargs) -> None:
+        super().__init__(input_observation_space, input_action_space, **kwargs)
+        self.cfg = (config if isinstance(config, RedistributionConfig)
+                    else RedistributionConfig.from_dict(config))
+        self.decomposer = None
+        self._dims: tuple[int, int, int] | None = None  # obs_dim, n_actions, n_agents
+        self.buffer = TrajectoryBuffer(self.cfg.buffer_size)
+        self.iteration = 0
+        self.since_fit = 0
+        self.n_fits = 0
+        self.agent_ids: list[str] | None = None
+        self.last_fit: dict[str, float] = {}
+
+    # ------------------------------------------------------------------ pipeline
+    def __call__(self, *, rl_module, batch, episodes, explore=None, shared_data=None,
+                 metrics=None, **kwargs):
+        if not episodes:
+            return batch
+        self.iteration += 1
+        self.since_fit += 1
+        arrays = episodes_to_arrays(episodes, self.agent_ids)
+        self.agent_ids = arrays.agent_ids
+        method = self.cfg.method
+        fit_seconds = 0.0
+        new_rewards: np.ndarray | None = None
+        if method in LEARNED:
+            self._ensure_decomposer(arrays, rl_module, episodes)
+            self.buffer.add(arrays.batch)
+            if self._should_fit():
+                start = time.perf_counter()
+                info = self.decomposer.fit(self.buffer.as_batch(),
+                                           trans_steps=self.cfg.trans_steps,
+                                           inv_steps=self.cfg.inv_steps)
+                fit_seconds = time.perf_counter() - start
+                self.last_fit = {k: float(v) for k, v in info.items()}
+                self.n_fits += 1
+                self.since_fit = 0
+            if self.n_fits:
+                new_rewards = self.cfg.sign * self.decomposer.redistribute(arrays.batch)
+        elif method in GROUND_TRUTH:
+            new_rewards = self._ground_truth(arrays, GROUND_TRUTH[method])
+        if new_rewards is not None:
+            write_rewards(episodes, arrays, new_rewards)
+        if metrics is not None:
+            self._log(metrics, arrays, new_rewards, fit_seconds)
+        return batch
+
+    def _should_fit(self) -> bool:
+        if len(self.buffer) < max(1, self.cfg.warmup_episodes):
+            return False
+        return self.n_fits == 0 or self.since_fit >= self.cfg.fit_every
+
+    def _ensure_decomposer(self, arrays: EpisodeArrays, rl_module, episodes) -> None:
+        dims = (arrays.batch.obs_dim, _n_actions(rl_module, episodes, arrays.agent_ids[0]),
+                arrays.batch.n_agents)
+        if self.decomposer is None:
+            self._dims = dims
+            self.decomposer = LEARNED[self.cfg.method](*dims, self.cfg.seed, self.cfg.decomposer)
+        elif dims != self._dims:
+            raise ValueError(f"episodes changed shape (obs_dim, n_actions, n_agents) from "
+                             f"{self._dims} to {dims}")
+
+    @staticmethod
+    def _ground_truth(arrays: EpisodeArrays, key: str) -> np.ndarray:
+        values = arrays.infos[key]
+        if np.isnan(values[arrays.batch.mask]).any():
+            raise ValueError(f"ground-truth method needs infos[agent][{key!r}] at every step; "
+                             "the env does not provide it")
+        return np.where(arrays.batch.mask[..., None], values, 0.0)
+
+    def _log(self, metrics, arrays: EpisodeArrays, new_rewards: np.ndarray | None,
+             fit_seconds: float) -> None:
+        seen = arrays.env_rewards if new_rewards is None else new_rewards
+        mask = arrays.batch.mask
+        values = {"fit_seconds": fit_seconds, "buffer_episodes": float(len(self.buffer)),
+                  "num_fits": float(self.n_fits)}
+        for name, key in (("spearman_individual", "individual_reward"),
+                          ("spearman_transformed", "transformed_reward")):
+            truth = arrays.infos[key]
+            if not np.isnan(truth[mask]).any():
+                values[name] = float(spearman(seen, truth, mask))
+        if self.last_fit:
+            values["loss_trans"] = self.last_fit.get("loss_trans", float("nan"))
+            values["loss_elbo"] = self.last_fit.get("loss_elbo", float("nan"))
+        if self.decomposer is not None and hasattr(self.decomposer, "causal_mask"):
+            values["causal_mask_density"] = float(self.decomposer.causal_mask(hard=True)
+                                                   .astype(bool).mean())
+        for name, value in values.items():
+            metrics.log_value((ALL_MODULES, METRIC_PREFIX + name), value, window=1)
+
+    # ------------------------------------------------------------------ state
+    def get_state(self, components=None, *, not_components=None, **kwargs) -> dict[str, Any]:
+        return {
+            "config": self.cfg.to_dict(),
+            "iteration": self.iteration, "since_fit": self.since_fit, "n_fits": self.n_fits,
+            "agent_ids": self.agent_ids, "last_fit": dict(self.last_fit), "dims": self._dims,
+            "decomposer": None if self.decomposer is None else self.decomposer.state_dict(),
+            "buffer": self.buffer.state_dict() if self.cfg.checkpoint_buffer else None,
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        saved = RedistributionConfig.from_dict(state["config"])
+        if saved.method != self.cfg.method:
+            raise ValueError(f"checkpoint was trained with method {saved.method!r}, "
+                             f"this run uses {self.cfg.method!r}")
+        self.iteration, self.since_fit = state["iteration"], state["since_fit"]
+        self.n_fits, self.agent_ids = state["n_fits"], state["agent_ids"]
+        self.last_fit = dict(state["last_fit"])
+        self._dims = None if state["dims"] is None else tuple(state["dims"])
+        if state["decomposer"] is not None:
+            self.decomposer = LEARNED[self.cfg.method](*self._dims, self.cfg.seed,
+                                                       self.cfg.decomposer)
+            self.decomposer.load_state_dict(state["decomposer"])
+        if state["buffer"] is not None:
+            self.buffer.load_state_dict(state["buffer"])
+
+
+def _n_actions(rl_module, episodes, agent_id: str) -> int:
+    module_id = episodes[0].module_for(agent_id)
+    space = rl_module[module_id].action_space
+    if not hasattr(space, "n"):
+        raise ValueError(f"reward redistribution supports discrete actions only, got {space}")
+    return int(space.n)

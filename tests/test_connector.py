@@ -1,0 +1,166 @@
+"""The reward-redistribution learner connector inside PPO's learner pipeline."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from cast_rllib.connectors import RewardRedistribution, register_method
+from cast_rllib.connectors.episodes import IncompleteEpisodeError, episodes_to_arrays
+from cast_rllib.decomposition import TrajectoryBatch
+from rllib_helpers import blocks, run_learner_pipeline, tiny_config
+
+
+class KnownDecomposer:
+    """Rewards known from the observations: r[b, t, n] = 0.01 (t + 1)(n + 1) + own x."""
+
+    method = "known"
+
+    def __init__(self, *args) -> None:
+        self.fits = 0
+
+    def fit(self, batch: TrajectoryBatch, **kwargs) -> dict[str, float]:
+        self.fits += 1
+        return {"loss_trans": 0.5}
+
+    def redistribute(self, batch: TrajectoryBatch) -> np.ndarray:
+        b, t, n, _ = batch.obs.shape
+        r = 0.01 * (np.arange(t)[None, :, None] + 1) * (np.arange(n)[None, None, :] + 1)
+        return (r + batch.obs[..., 2]) * batch.mask[..., None]
+
+    def state_dict(self) -> dict:
+        return {"fits": self.fits}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.fits = state["fits"]
+
+
+register_method("known", lambda obs_dim, n_actions, n_agents, seed, options: KnownDecomposer())
+
+
+@pytest.fixture(scope="module")
+def known_algo():
+    algo = tiny_config("known", sign=-1, redistribution={"warmup_episodes": 1},
+                       ppo={"lambda_": 1.0}).build_algo()
+    yield algo
+    algo.stop()
+
+
+def _expected_blocks(episodes, fn) -> np.ndarray:
+    arrays = episodes_to_arrays(episodes)
+    values = fn(arrays)
+    return np.array([values[i, :, j] for i in range(len(episodes))
+                     for j in range(len(arrays.agent_ids))])
+
+
+def assert_same_sequences(got: np.ndarray, expected: np.ndarray) -> None:
+    """Every row of ``got`` matches a distinct row of ``expected`` to 1e-4."""
+    assert got.shape == expected.shape
+    dist = np.abs(got[:, None, :] - expected[None, :, :]).max(axis=-1)
+    match = dist.argmin(axis=1)
+    assert len(set(match.tolist())) == len(got)
+    assert dist[np.arange(len(got)), match].max() < 1e-4
+
+
+def test_rewards_value_targets_come_from_redistribution(known_algo) -> None:
+    episodes = known_algo.env_runner.sample(num_episodes=4, random_actions=True)
+    expected = _expected_blocks(episodes, lambda a: -KnownDecomposer().redistribute(a.batch))
+    q = episodes_to_arrays(episodes).batch.episode_return
+    batch = run_learner_pipeline(known_algo, episodes)
+    got = blocks(batch)
+    assert len(got) == 12
+    seqs = []
+    for blk in got:
+        rewards, targets = blk["rewards"], blk["value_targets"]
+        assert len(rewards) == 26 and rewards[-1] == 0.0  # artificial bootstrap step keeps 0
+        # gamma = lambda = 1, terminated at T: value targets are the sums of future rewards.
+        np.testing.assert_allclose(targets[:25], np.cumsum(rewards[:25][::-1])[::-1], atol=1e-4)
+        assert not np.isclose(targets[0], q).any()  # ... and not Q at the last step
+        seqs.append(rewards[:25])
+    assert_same_sequences(np.array(seqs), expected)
+
+
+def test_gt_rewrites_equal_env_individual_rewards() -> None:
+    algo = tiny_config("gt", variant="nonlinear").build_algo()
+    try:
+        episodes = algo.env_runner.sample(num_episodes=3, random_actions=True)
+        expected = _expected_blocks(episodes, lambda a: a.infos["individual_reward"])
+        got = blocks(run_learner_pipeline(algo, episodes))
+        assert_same_sequences(np.array([b["rewards"][:25] for b in got]), expected)
+    finally:
+        algo.stop()
+
+
+def _episodes(n: int = 6, seed: int = 0):
+    from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
+
+    config = tiny_config("episodic", seed=seed)
+    runner = MultiAgentEnvRunner(config=config)
+    episodes = runner.sample(num_episodes=n, random_actions=True)
+    module = runner.module
+    runner.stop()
+    return episodes, module
+
+
+def test_reward_model_never_reads_infos() -> None:
+    episodes, module = _episodes(40)
+    piece = RewardRedistribution(config={"method": "cast", "warmup_episodes": 1, "fit_every": 1,
+                                         "trans_steps": 3, "inv_steps": 3,
+                                         "decomposer": {"batch_size": 16}})
+    twin = copy.deepcopy(piece)
+    poisoned = copy.deepcopy(episodes)
+    for ep in poisoned:
+        for sa in ep.agent_episodes.values():
+            for info in sa.infos.data if hasattr(sa.infos, "data") else sa.infos:
+                for key in list(info):
+                    info[key] = 1e9
+    piece(rl_module=module, batch={}, episodes=episodes)
+    twin(rl_module=module, batch={}, episodes=poisoned)
+    for a, b in zip(episodes, poisoned):
+        for aid in a.agent_ids:
+            np.testing.assert_array_equal(a.agent_episodes[aid].get_rewards(),
+                                          b.agent_episodes[aid].get_rewards())
+    assert piece.n_fits == 1
+    assert not np.allclose(episodes[0].agent_episodes["predator_0"].get_rewards()[:-1], 0)
+
+
+def test_fragments_are_refused() -> None:
+    episodes, module = _episodes(2)
+    fragment = copy.deepcopy(episodes[1])
+    fragment.env_t_started = 5  # what a continuation chunk of a cut episode looks like
+    piece = RewardRedistribution(config={"method": "cast"})
+    with pytest.raises(IncompleteEpisodeError, match="fragments"):
+        piece(rl_module=module, batch={}, episodes=[episodes[0], fragment])
+    assert len(piece.buffer) == 0  # nothing half-decomposed entered the buffer
+
+
+def test_connector_state_round_trip() -> None:
+    episodes, module = _episodes(30)
+    cfg = {"method": "cast", "warmup_episodes": 1, "trans_steps": 4, "inv_steps": 4,
+           "decomposer": {"batch_size": 16}}
+    piece = RewardRedistribution(config=cfg)
+    piece(rl_module=module, batch={}, episodes=copy.deepcopy(episodes))
+    clone = RewardRedistribution(config=cfg)
+    clone.set_state(piece.get_state())
+    batch = episodes_to_arrays(episodes).batch
+    np.testing.assert_array_equal(piece.decomposer.redistribute(batch),
+                                  clone.decomposer.redistribute(batch))
+    assert len(clone.buffer) == len(piece.buffer) == 30
+    with pytest.raises(ValueError, match="method"):
+        RewardRedistribution(config={**cfg, "method": "cast_l"}).set_state(piece.get_state())
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"method": "magic"}, "method must be one of"),
+    ({"method": "cast", "sign": 2}, "sign must be"),
+    ({"method": "cast", "batch_mode": "truncate_episodes"}, "fragments"),
+    ({"method": "cast", "num_learners": 2}, "num_learners"),
+    ({"method": "cast", "redistribution": {"buffer": 5}}, "unknown reward-redistribution key"),
+    ({"method": "cast", "ppo": {"learning_rate": 1}}, "unknown PPO setting"),
+    ({"method": "cast", "not_a_setting": 1}, "unknown AlgorithmConfig override"),
+])
+def test_bad_config_raises(kwargs, match) -> None:
+    with pytest.raises(ValueError, match=match):
+        tiny_config(kwargs.pop("method"), **kwargs)

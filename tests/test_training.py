@@ -1,0 +1,82 @@
+"""End-to-end PPO training with reward redistribution, checkpoints and reuse on another env."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from ray.rllib.algorithms.algorithm import Algorithm
+
+from cast_rllib.algorithms.metrics import DECOMPOSITION_KEYS
+from cast_rllib.connectors.episodes import episodes_to_arrays
+from episodic_spread import register as register_spread
+from rllib_helpers import tiny_config
+
+FLAT_KEYS = (["eval/episode_return_mean", "eval/episode_return_std", "eval/catches_per_episode",
+              "train/episode_return_mean", "perf/env_steps_per_second"]
+             + ["decomposition/" + k for k in DECOMPOSITION_KEYS])
+FAST_FIT = {"warmup_episodes": 8, "fit_every": 1, "trans_steps": 5, "inv_steps": 5,
+            "decomposer": {"batch_size": 32}}
+
+
+def _connector(algo):
+    return algo.learner_group._learner.reward_redistribution
+
+
+def test_cast_trains_reports_metrics_and_restores_exactly(tmp_path) -> None:
+    config = tiny_config("cast", variant="nonlinear", seed=1, redistribution=FAST_FIT,
+                         ppo={"evaluation_interval": 1, "evaluation_episodes": 4})
+    algo = config.build_algo()
+    try:
+        for _ in range(3):
+            result = algo.train()
+        for key in FLAT_KEYS:
+            assert key in result, key
+            assert math.isfinite(result[key]), (key, result[key])
+        assert _connector(algo).n_fits == 3
+        probe = episodes_to_arrays(algo.env_runner.sample(num_episodes=4, random_actions=True)).batch
+        before = _connector(algo).decomposer.redistribute(probe)
+        path = algo.save_to_path(str(tmp_path / "ckpt"))
+    finally:
+        algo.stop()
+    restored = Algorithm.from_checkpoint(path)
+    try:
+        conn = _connector(restored)
+        assert (conn.iteration, conn.n_fits, len(conn.buffer)) == (3, 3, 24)
+        np.testing.assert_array_equal(conn.decomposer.redistribute(probe), before)
+        result = restored.train()
+        assert conn.iteration == 4 and conn.n_fits == 4
+        assert math.isfinite(result["decomposition/spearman_individual"])
+    finally:
+        restored.stop()
+
+
+def test_cast_ppo_config_reuse_on_another_env() -> None:
+    name = register_spread()
+    config = tiny_config("cast", env=name, env_config={"N": 3, "max_cycles": 25},
+                         redistribution=FAST_FIT)
+    algo = config.build_algo()
+    try:
+        for _ in range(2):
+            result = algo.train()
+        conn = _connector(algo)
+        assert conn.n_fits == 2 and conn.decomposer.config.obs_dim == 18
+        assert math.isfinite(result["decomposition/loss_trans"])
+        assert math.isfinite(result["train/episode_return_mean"])
+        # no ground truth in this env's infos: the recovery metric is absent, not invented
+        assert math.isnan(result["decomposition/spearman_individual"])
+    finally:
+        algo.stop()
+
+
+@pytest.mark.parametrize("method", ["gt_team", "episodic", "cast_l"])
+def test_other_methods_train(method) -> None:
+    algo = tiny_config(method, redistribution=FAST_FIT).build_algo()
+    try:
+        result = algo.train()
+        assert math.isfinite(result["train/episode_return_mean"])
+        if method == "episodic":
+            assert _connector(algo).decomposer is None
+    finally:
+        algo.stop()
