@@ -55,6 +55,25 @@ def _train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sweep(args: argparse.Namespace) -> int:
+    from cast_rllib.tune import load_sweep, run_sweep
+
+    overrides = json.loads(args.override) if args.override else None
+    sweep = load_sweep(args.config, overrides)
+    summary = run_sweep(sweep, storage_path=args.storage, mlflow_uri=args.mlflow_uri,
+                        address=args.address, resume=args.resume)
+    print(json.dumps(summary))
+    return 1 if summary["errors"] else 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from cast_rllib.report import build_report
+
+    summary = build_report(args.experiment, args.out, tracking_uri=args.mlflow_uri)
+    print(json.dumps(summary))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     from cast_rllib.connectors.methods import all_methods
 
@@ -73,6 +92,20 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--output", choices=["text", "json"], default="text",
                     help="json: one JSON object per iteration on stdout")
     tr.set_defaults(func=_train)
+    sw = sub.add_parser("sweep", help="run a sweep YAML on Ray Tune, tracked in MLflow")
+    sw.add_argument("config", help="e.g. tune_configs/smoke.yaml")
+    sw.add_argument("--address", default=None, help="join an existing Ray cluster")
+    sw.add_argument("--mlflow-uri", default=None,
+                    help="tracking URI (default: sqlite file mlflow.db + mlartifacts/ here)")
+    sw.add_argument("--storage", default="cast_runs", help="Tune storage (checkpoints)")
+    sw.add_argument("--resume", action="store_true", help="finish an interrupted sweep")
+    sw.add_argument("--override", default=None, help="JSON merged over the YAML's top level")
+    sw.set_defaults(func=_sweep)
+    rp = sub.add_parser("report", help="figures and tables of an experiment from MLflow")
+    rp.add_argument("--experiment", required=True)
+    rp.add_argument("--out", required=True)
+    rp.add_argument("--mlflow-uri", default=None)
+    rp.set_defaults(func=_report)
     demo = sub.add_parser("demo", help="roll out random predators and print a summary")
     demo.add_argument("--n-predators", type=int, default=3)
     demo.add_argument("--variant", choices=["linear", "nonlinear"], default="nonlinear")

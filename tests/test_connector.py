@@ -164,3 +164,18 @@ def test_connector_state_round_trip() -> None:
 def test_bad_config_raises(kwargs, match) -> None:
     with pytest.raises(ValueError, match=match):
         tiny_config(kwargs.pop("method"), **kwargs)
+
+
+def test_async_fit_swaps_in_a_trained_copy() -> None:
+    episodes, module = _episodes(20)
+    piece = RewardRedistribution(config={"method": "cast", "warmup_episodes": 1, "fit_every": 1,
+                                         "trans_steps": 3, "inv_steps": 3, "async_fit": True,
+                                         "decomposer": {"batch_size": 16}})
+    piece(rl_module=module, batch={}, episodes=copy.deepcopy(episodes))
+    first = piece.decomposer
+    state = piece.get_state()  # waits for the in-flight fit and swaps it in
+    assert piece.n_fits == 1 and piece.decomposer is not first
+    assert state["decomposer"]["counters"][1] == 3  # the trained copy's Phi_trans updates
+    piece(rl_module=module, batch={}, episodes=copy.deepcopy(episodes))
+    piece.get_state()
+    assert piece.n_fits == 2

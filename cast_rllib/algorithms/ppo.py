@@ -16,6 +16,7 @@ from typing import Any
 
 from ray.rllib.algorithms.ppo import PPOConfig
 
+from cast_rllib.algorithms.env_runner import CountingMultiAgentEnvRunner
 from cast_rllib.algorithms.metrics import CASTMetricsCallback
 from cast_rllib.connectors import CASTPPOTorchLearner, RedistributionConfig
 from cast_rllib.connectors.learner import STATE_KEY
@@ -33,14 +34,16 @@ class PPOSettings:
     gamma: float = 1.0  # I.4: discount factor 1.00
     lambda_: float = 0.95  # ours (paper silent)
     train_batch_size: int = 2000  # I.4: 2e3 env steps per iteration (80 episodes of 25)
-    minibatch_size: int = 250  # ours: best throughput/quality on 2 CPUs (notes §8)
-    num_epochs: int = 5  # ours (notes §8)
+    minibatch_size: int = 500  # ours: throughput on 2 CPUs (benchmarks/README.md)
+    num_epochs: int = 3  # ours: as above
     entropy_coeff: float = 0.01  # ours
     # The only reward may be a large terminal Q: never clip the value loss (notes §2, §9).
     vf_clip_param: float = math.inf
     hidden: tuple[int, ...] = (64, 64)  # Table A2: policy/critic FC64-FC64
     num_env_runners: int = 0  # 0: sample in the trainer process (fits 2 CPUs, notes §7-8)
-    num_envs_per_env_runner: int = 10  # batched inference: the main throughput lever
+    # Batched inference, the main throughput lever: 80 x 25-step episodes = one 2000-step
+    # iteration per sample() call (benchmarks/README.md).
+    num_envs_per_env_runner: int = 80
     evaluation_interval: int = 1  # I.4: "validation is performed per training epoch"
     evaluation_episodes: int = 30  # Table A3: evaluation episodes
     evaluation_explore: bool = False  # greedy evaluation policy
@@ -80,7 +83,8 @@ def cast_ppo_config(n_predators: int = 3, variant: str = "nonlinear", method: st
     config = (
         PPOConfig()
         .environment(env, env_config=env_config, disable_env_checking=True)
-        .env_runners(num_env_runners=settings.num_env_runners,
+        .env_runners(env_runner_cls=CountingMultiAgentEnvRunner,
+                     num_env_runners=settings.num_env_runners,
                      num_envs_per_env_runner=settings.num_envs_per_env_runner,
                      batch_mode="complete_episodes")
         .multi_agent(policies={SHARED_MODULE},

@@ -19,8 +19,10 @@ recovery metric (Spearman against the true individual reward) and nothing else.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -51,6 +53,10 @@ class RedistributionConfig:
     seed: int = 0
     decomposer: dict[str, Any] = field(default_factory=dict)  # e.g. CASTConfig overrides
     checkpoint_buffer: bool = True  # put the buffer in checkpoints (exact resume)
+    # Fit a copy of the decomposer in a background thread on a snapshot of the buffer and
+    # swap it in when done (uses the core that sampling leaves idle). Rewards then come from
+    # the last *finished* fit, so runs are not bit-reproducible: off by default.
+    async_fit: bool = False
 
     def __post_init__(self) -> None:
         check_method(self.method)
@@ -93,6 +99,8 @@ class RewardRedistribution(ConnectorV2):
         self.n_fits = 0
         self.agent_ids: list[str] | None = None
         self.last_fit: dict[str, float] = {}
+        self._executor: ThreadPoolExecutor | None = None
+        self._pending: Future | None = None
 
     # ------------------------------------------------------------------ pipeline
     def __call__(self, *, rl_module, batch, episodes, explore=None, shared_data=None,
@@ -109,15 +117,17 @@ class RewardRedistribution(ConnectorV2):
         if method in LEARNED:
             self._ensure_decomposer(arrays, rl_module, episodes)
             self.buffer.add(arrays.batch)
+            fit_seconds = self._collect_async_fit(wait=False)
             if self._should_fit():
-                start = time.perf_counter()
-                info = self.decomposer.fit(self.buffer.as_batch(),
-                                           trans_steps=self.cfg.trans_steps,
-                                           inv_steps=self.cfg.inv_steps)
-                fit_seconds = time.perf_counter() - start
-                self.last_fit = {k: float(v) for k, v in info.items()}
-                self.n_fits += 1
-                self.since_fit = 0
+                if self.cfg.async_fit:
+                    self._start_async_fit()
+                else:
+                    start = time.perf_counter()
+                    info = self.decomposer.fit(self.buffer.as_batch(),
+                                               trans_steps=self.cfg.trans_steps,
+                                               inv_steps=self.cfg.inv_steps)
+                    fit_seconds = time.perf_counter() - start
+                    self._finish_fit(info)
             if self.n_fits:
                 new_rewards = self.cfg.sign * self.decomposer.redistribute(arrays.batch)
         elif method in GROUND_TRUTH:
@@ -129,9 +139,40 @@ class RewardRedistribution(ConnectorV2):
         return batch
 
     def _should_fit(self) -> bool:
-        if len(self.buffer) < max(1, self.cfg.warmup_episodes):
+        if self._pending is not None or len(self.buffer) < max(1, self.cfg.warmup_episodes):
             return False
         return self.n_fits == 0 or self.since_fit >= self.cfg.fit_every
+
+    def _finish_fit(self, info: dict[str, float]) -> None:
+        self.last_fit = {k: float(v) for k, v in info.items()}
+        self.n_fits += 1
+        self.since_fit = 0
+
+    def _start_async_fit(self) -> None:
+        """Fit a copy on a snapshot of the buffer in a worker thread."""
+        snapshot = copy.deepcopy(self.buffer).as_batch()
+        model = copy.deepcopy(self.decomposer)
+        cfg = self.cfg
+
+        def job():
+            start = time.perf_counter()
+            info = model.fit(snapshot, trans_steps=cfg.trans_steps, inv_steps=cfg.inv_steps)
+            return model, info, time.perf_counter() - start
+
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cast-fit")
+        self._pending = self._executor.submit(job)
+        self.since_fit = 0
+
+    def _collect_async_fit(self, wait: bool) -> float:
+        """Swap in a finished background fit; returns its fit time (0 if none finished)."""
+        if self._pending is None or not (wait or self._pending.done()):
+            return 0.0
+        model, info, seconds = self._pending.result()
+        self._pending = None
+        self.decomposer = model
+        self._finish_fit(info)
+        return seconds
 
     def _ensure_decomposer(self, arrays: EpisodeArrays, rl_module, episodes) -> None:
         dims = (arrays.batch.obs_dim, _n_actions(rl_module, episodes, arrays.agent_ids[0]),
@@ -173,6 +214,7 @@ class RewardRedistribution(ConnectorV2):
 
     # ------------------------------------------------------------------ state
     def get_state(self, components=None, *, not_components=None, **kwargs) -> dict[str, Any]:
+        self._collect_async_fit(wait=True)  # a checkpoint never misses an in-flight fit
         return {
             "config": self.cfg.to_dict(),
             "iteration": self.iteration, "since_fit": self.since_fit, "n_fits": self.n_fits,

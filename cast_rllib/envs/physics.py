@@ -65,6 +65,15 @@ class WorldSpec:
     def predator_obs_dim(self) -> int:
         return 4 + 2 * self.n_landmarks + 2 * (self.n_agents - 1) + 2 * self.n_prey
 
+    def predator_obs_labels(self) -> list[str]:
+        """Names of the predator observation dims (mpe2 adversary layout)."""
+        labels = ["vel x", "vel y", "pos x", "pos y"]
+        labels += [f"L{j} {c}" for j in range(self.n_landmarks) for c in "xy"]
+        labels += [f"P{j} {c}" for j in range(self.n_predators - 1) for c in "xy"]
+        labels += [f"prey{j} {c}" for j in range(self.n_prey) for c in "xy"]
+        labels += [f"prey{j} v{c}" for j in range(self.n_prey) for c in "xy"]
+        return labels
+
     @property
     def prey_obs_dim(self) -> int:
         return 4 + 2 * self.n_landmarks + 2 * (self.n_agents - 1) + 2 * (self.n_prey - 1)

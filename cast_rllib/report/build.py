@@ -1,0 +1,120 @@
+"""``build_report``: the experiment's figures and tables, written to a folder and logged as
+artifacts of a ``report`` run in the same MLflow experiment.
+
+Files: ``learning_curves.png`` (Fig. 3), ``spearman.md`` + ``spearman.csv`` (Table A1),
+``causal_structure_N{n}.png`` (Fig. 4), ``ablation.png`` (Fig. A2, when the ablation methods
+are present) and ``summary.md`` (final returns, chosen signs, run counts). Missing data is a
+marked gap ("—" / "no data"), never a crash.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+
+from cast_rllib.report.data import RETURN, choose_signs, load_runs
+from cast_rllib.report.figures import (ABLATION_METHODS, N_VALUES, VARIANTS, causal_figure,
+                                       curves_figure, spearman_table)
+
+METHOD_ORDER = ("cast", "cast_l", "ca_t", "stas", "qmix", "coma", "sqddpg", "gt", "gt_trans",
+                "gt_team", "episodic")
+
+
+def _ordered(methods: set[str]) -> list[str]:
+    return [m for m in METHOD_ORDER if m in methods] + sorted(methods - set(METHOD_ORDER))
+
+
+def _md_table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def build_report(experiment: str, out_dir: str | Path, tracking_uri: str | None = None,
+                 workdir: str | Path = ".", log_to_mlflow: bool = True) -> dict[str, object]:
+    from cast_rllib.envs import PredatorPreyEnv
+    from cast_rllib.decomposition.synthetic import predator_prey_truth_mask
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    all_runs = load_runs(experiment, tracking_uri, workdir)
+    runs, signs = choose_signs(all_runs)
+    methods = _ordered({r.method for r in runs})
+    files = []
+
+    curves_figure(runs, methods, out / "learning_curves.png",
+                  f"{experiment}: evaluation return (EMA over 10 points, mean ± std over seeds)")
+    files.append("learning_curves.png")
+    ablation = [m for m in ABLATION_METHODS if m in methods]
+    if len(ablation) >= 2 and any(m.startswith("gt") for m in ablation):
+        curves_figure(runs, ablation, out / "ablation.png", f"{experiment}: ablations (Fig. A2)")
+        files.append("ablation.png")
+
+    header, rows = spearman_table(runs, methods)
+    (out / "spearman.md").write_text(
+        f"# Spearman's rank correlation with the true individual reward ({experiment})\n\n"
+        "Final value (mean of the last 3 iterations) of `decomposition/spearman_individual`, "
+        "mean ± std over seeds, chosen sign; best per column in bold; — = no data.\n\n"
+        + _md_table(header, rows))
+    with open(out / "spearman.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(header)
+        writer.writerows([[c.replace("**", "") for c in r] for r in rows])
+    files += ["spearman.md", "spearman.csv"]
+
+    for n in sorted({r.n_predators for r in runs}):
+        env = PredatorPreyEnv(n_predators=n)
+        truth = predator_prey_truth_mask(n, env.spec.n_prey, env.spec.n_landmarks)
+        if causal_figure(runs, n, env.spec.predator_obs_labels(), truth,
+                         out / f"causal_structure_N{n}.png"):
+            files.append(f"causal_structure_N{n}.png")
+
+    (out / "summary.md").write_text(_summary(experiment, all_runs, runs, methods, signs))
+    files.append("summary.md")
+    if log_to_mlflow:
+        _log_report_run(experiment, out, files, tracking_uri, workdir)
+    return {"out_dir": str(out), "files": files, "runs": len(all_runs)}
+
+
+def _summary(experiment, all_runs, runs, methods, signs) -> str:
+    header = ["method"] + [f"{v} N={n}" for v in VARIANTS for n in N_VALUES]
+    rows = []
+    for method in methods:
+        row = [method]
+        for v in VARIANTS:
+            for n in N_VALUES:
+                vals = [r.final(RETURN, last=3) for r in runs
+                        if r.method == method and r.variant == v and r.n_predators == n]
+                vals = [x for x in vals if math.isfinite(x)]
+                row.append(f"{np.mean(vals):.1f} ± {np.std(vals):.1f} ({len(vals)})"
+                           if vals else "—")
+        rows.append(row)
+    sign_rows = [[m, str(n), v, str(s), str(sign)]
+                 for (m, n, v, s), sign in sorted(signs.items(), key=lambda kv: str(kv[0]))]
+    status: dict[str, int] = {}
+    for r in all_runs:
+        status[r.status] = status.get(r.status, 0) + 1
+    return (f"# Summary of {experiment}\n\n"
+            f"Runs: {len(all_runs)} ({', '.join(f'{k}: {v}' for k, v in sorted(status.items()))})"
+            f"; after the sign search: {len(runs)}.\n\n"
+            "## Final evaluation return Q (mean of the last 3 evaluations; mean ± std over "
+            "seeds, number of seeds)\n\n" + _md_table(header, rows) +
+            "\n## Chosen signs (paper 2.4: the sign with the better final evaluation return)\n\n"
+            + _md_table(["method", "N", "variant", "seed", "sign"], sign_rows))
+
+
+def _log_report_run(experiment, out: Path, files, tracking_uri, workdir) -> None:
+    from mlflow.tracking import MlflowClient
+
+    from cast_rllib.tracking import TrackingStore
+
+    store = TrackingStore.resolve(tracking_uri, workdir)
+    client = MlflowClient(store.uri)
+    exp = client.get_experiment_by_name(experiment)
+    run = client.create_run(exp.experiment_id, run_name="report", tags={"report": "true"})
+    for name in files:
+        client.log_artifact(run.info.run_id, str(out / name))
+    client.set_terminated(run.info.run_id, "FINISHED")

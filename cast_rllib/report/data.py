@@ -1,0 +1,104 @@
+"""Read a sweep back from the MLflow store (``search_runs`` + metric histories) only."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cast_rllib.tracking import TrackingStore
+
+RETURN = "eval/episode_return_mean"
+SPEARMAN = "decomposition/spearman_individual"
+STEPS = "env_steps"
+
+
+@dataclass
+class RunData:
+    run_id: str
+    method: str
+    n_predators: int
+    variant: str
+    seed: int
+    sign: int
+    status: str
+    history: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # step, value
+    causal_mask: dict | None = None
+
+    def curve(self, key: str) -> tuple[np.ndarray, np.ndarray]:
+        return self.history.get(key, (np.zeros(0), np.zeros(0)))
+
+    def final(self, key: str, last: int = 1) -> float:
+        """Mean of the last ``last`` finite values of ``key`` (NaN if none)."""
+        _, values = self.curve(key)
+        values = values[np.isfinite(values)]
+        return float(values[-last:].mean()) if values.size else math.nan
+
+
+def _history(client, run_id: str, key: str) -> tuple[np.ndarray, np.ndarray]:
+    """Metric history with one value per step: the last one logged (a restored trial may
+    log a replayed step twice; the later value belongs to the continued run)."""
+    points = sorted(client.get_metric_history(run_id, key), key=lambda m: (m.step, m.timestamp))
+    by_step: dict[int, float] = {}
+    for m in points:
+        by_step[m.step] = m.value
+    steps = np.array(sorted(by_step), dtype=np.int64)
+    return steps, np.array([by_step[s] for s in steps], dtype=np.float64)
+
+
+def load_runs(experiment: str, tracking_uri: str | None = None, workdir: str | Path = ".",
+              keys: tuple[str, ...] = (RETURN, SPEARMAN, STEPS)) -> list[RunData]:
+    """All trial runs of ``experiment`` (the report's own runs excluded)."""
+    import mlflow
+    from mlflow.tracking import MlflowClient
+
+    store = TrackingStore.resolve(tracking_uri, workdir)
+    store.check_reachable()
+    client = MlflowClient(store.uri)
+    exp = client.get_experiment_by_name(experiment)
+    if exp is None:
+        names = [e.name for e in client.search_experiments()]
+        raise ValueError(f"no MLflow experiment {experiment!r} in {store.uri}; found {names}")
+    mlflow.set_tracking_uri(store.uri)
+    runs = []
+    for run in client.search_runs([exp.experiment_id], filter_string="tags.trial_id != ''",
+                                  max_results=50_000):
+        tags = run.data.tags
+        try:
+            data = RunData(run_id=run.info.run_id, method=tags["method"],
+                           n_predators=int(tags["n_predators"]), variant=tags["variant"],
+                           seed=int(tags["seed"]), sign=int(tags["sign"]), status=run.info.status)
+        except (KeyError, ValueError):
+            continue  # not a trial run of this platform
+        for key in keys:
+            data.history[key] = _history(client, data.run_id, key)
+        data.causal_mask = _mask_artifact(client, data.run_id)
+        runs.append(data)
+    return runs
+
+
+def _mask_artifact(client, run_id: str) -> dict | None:
+    try:
+        names = [a.path for a in client.list_artifacts(run_id)]
+        if "causal_mask.json" not in names:
+            return None
+        path = client.download_artifacts(run_id, "causal_mask.json")
+        return json.loads(Path(path).read_text())
+    except Exception:  # noqa: BLE001 - a missing/corrupt artifact is a gap, not a crash
+        return None
+
+
+def choose_signs(runs: list[RunData]) -> tuple[list[RunData], dict[tuple, int]]:
+    """Paper 2.4's sign search: per (method, N, variant, seed) keep the run whose final
+    evaluation return is better; returns the kept runs and the chosen sign per key."""
+    best: dict[tuple, RunData] = {}
+    for run in runs:
+        key = (run.method, run.n_predators, run.variant, run.seed)
+        score = run.final(RETURN, last=3)
+        if key not in best or (math.isfinite(score) and
+                               not (best[key].final(RETURN, last=3) >= score)):
+            best[key] = run
+    return list(best.values()), {k: r.sign for k, r in best.items()}

@@ -1,0 +1,143 @@
+"""The paper's figures and tables from :class:`~cast_rllib.report.data.RunData` (matplotlib)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from cast_rllib.report.data import RETURN, SPEARMAN, STEPS, RunData  # noqa: E402
+
+VARIANTS = ("linear", "nonlinear")
+VARIANT_LABEL = {"linear": "classic", "nonlinear": "nonlinear"}
+N_VALUES = (3, 6, 15)
+ABLATION_METHODS = ("cast", "cast_l", "ca_t", "gt", "gt_trans", "gt_team")
+
+
+def ema(values: np.ndarray, window: int = 10) -> np.ndarray:
+    """Exponential moving average with span ``window`` (Fig. 3: "the 10 most recent points")."""
+    alpha = 2.0 / (window + 1)
+    out = np.empty_like(values, dtype=np.float64)
+    acc = math.nan
+    for i, v in enumerate(values):
+        acc = v if math.isnan(acc) else (1 - alpha) * acc + alpha * v
+        out[i] = acc
+    return out
+
+
+def method_curve(runs: list[RunData]) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """x = env steps, mean and std over seeds of the EMA-smoothed evaluation return."""
+    curves = []
+    for run in runs:
+        it, ret = run.curve(RETURN)
+        st_it, steps = run.curve(STEPS)
+        ok = np.isfinite(ret)
+        if ok.sum() == 0:
+            continue
+        step_of = dict(zip(st_it.tolist(), steps.tolist()))
+        x = np.array([step_of.get(i, np.nan) for i in it[ok]])
+        curves.append((x, ema(ret[ok])))
+    if not curves:
+        return None
+    length = min(len(c[0]) for c in curves)
+    x = curves[0][0][:length]
+    ys = np.stack([c[1][:length] for c in curves])
+    return x, ys.mean(axis=0), ys.std(axis=0)
+
+
+def curves_figure(runs: list[RunData], methods: list[str], path: Path, title: str) -> None:
+    """Fig. 3 / Fig. A2 layout: rows linear / nonlinear, columns N = 3/6/15."""
+    fig, axes = plt.subplots(2, 3, figsize=(15, 8), squeeze=False)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for r, variant in enumerate(VARIANTS):
+        for c, n in enumerate(N_VALUES):
+            ax = axes[r][c]
+            ax.set_title(f"{VARIANT_LABEL[variant]} MPE, N={n}")
+            drawn = 0
+            for k, method in enumerate(methods):
+                sel = [x for x in runs if x.method == method and x.variant == variant
+                       and x.n_predators == n]
+                curve = method_curve(sel)
+                if curve is None:
+                    continue
+                x, mean, std = curve
+                color = colors[k % len(colors)]
+                ax.plot(x, mean, label=f"{method} ({len(sel)})", color=color)
+                ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.2)
+                drawn += 1
+            if not drawn:
+                ax.text(0.5, 0.5, "no data", ha="center", va="center", transform=ax.transAxes,
+                        color="grey")
+            else:
+                ax.legend(fontsize=8)
+            ax.set_xlabel("env steps")
+            ax.set_ylabel("evaluation return Q")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def spearman_table(runs: list[RunData], methods: list[str]) -> tuple[list[str], list[list[str]]]:
+    """Table A1 layout: rows = methods, columns = {classic, nonlinear} x N; mean +/- std over
+    seeds of the final (last 3 iterations) Spearman; the best value per column in bold."""
+    header = ["method"] + [f"{VARIANT_LABEL[v]} N={n}" for v in VARIANTS for n in N_VALUES]
+    cells: dict[tuple[str, int], tuple[float, float]] = {}
+    rows_raw = []
+    for method in methods:
+        row = []
+        for col, (v, n) in enumerate((v, n) for v in VARIANTS for n in N_VALUES):
+            vals = [r.final(SPEARMAN, last=3) for r in runs
+                    if r.method == method and r.variant == v and r.n_predators == n]
+            vals = [x for x in vals if math.isfinite(x)]
+            if vals:
+                cells[(method, col)] = (float(np.mean(vals)), float(np.std(vals)))
+            row.append(cells.get((method, col)))
+        rows_raw.append(row)
+    best = {}
+    for col in range(len(header) - 1):
+        vals = [(cells[(m, col)][0], m) for m in methods if (m, col) in cells]
+        if vals:
+            best[col] = max(vals)[1]
+    rows = []
+    for method, row in zip(methods, rows_raw):
+        out = [method]
+        for col, cell in enumerate(row):
+            if cell is None:
+                out.append("—")
+            else:
+                text = f"{cell[0]:.2f} ± {cell[1]:.2f}"
+                out.append(f"**{text}**" if best.get(col) == method else text)
+        rows.append(out)
+    return header, rows
+
+
+def causal_figure(runs: list[RunData], n: int, labels: list[str], truth: np.ndarray,
+                  path: Path) -> bool:
+    """Fig. 4 layout: the learned mask [agents x obs dims] (mean over runs), true dims boxed."""
+    masks = [np.array(r.causal_mask["soft"]) for r in runs
+             if r.causal_mask and r.n_predators == n and r.method == "cast"]
+    masks = [m for m in masks if m.shape == truth.shape]
+    if not masks:
+        return False
+    mean = np.mean(masks, axis=0)
+    fig, ax = plt.subplots(figsize=(max(6, 0.35 * mean.shape[1]), 1 + 0.45 * mean.shape[0]))
+    im = ax.imshow(mean, cmap="viridis", vmin=0, vmax=1, aspect="auto")
+    for i, j in zip(*np.nonzero(truth)):
+        ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, edgecolor="red", lw=2))
+    ax.set_xticks(range(len(labels)))
+    ax.set_xticklabels(labels, rotation=90, fontsize=7)
+    ax.set_yticks(range(mean.shape[0]))
+    ax.set_yticklabels([f"predator {i}" for i in range(mean.shape[0])], fontsize=7)
+    ax.set_title(f"learned mask C, N={n} ({len(masks)} runs); red: true reward dims",
+                 fontsize=9)
+    fig.colorbar(im, ax=ax)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True

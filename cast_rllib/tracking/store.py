@@ -1,0 +1,59 @@
+"""Where MLflow data lives: the default embedded store (sqlite file + artifact folder)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+DEFAULT_DB = "mlflow.db"
+DEFAULT_ARTIFACTS = "mlartifacts"
+
+
+@dataclass(frozen=True)
+class TrackingStore:
+    """An MLflow tracking URI plus the artifact root for experiments created there."""
+
+    uri: str
+    artifact_root: str | None = None
+
+    @classmethod
+    def resolve(cls, uri: str | None, workdir: str | Path = ".") -> "TrackingStore":
+        """``uri`` as given, or the embedded default under ``workdir``."""
+        if uri:
+            if uri.startswith("file:") or "://" not in uri and not uri.startswith("sqlite:"):
+                raise ValueError(
+                    f"MLflow tracking URI {uri!r}: MLflow 3.18 rejects plain file stores; use "
+                    "sqlite:////abs/path/mlflow.db or an http(s):// tracking server")
+            return cls(uri=uri)
+        root = Path(workdir).resolve()
+        root.mkdir(parents=True, exist_ok=True)
+        return cls(uri=f"sqlite:///{root / DEFAULT_DB}",
+                   artifact_root=(root / DEFAULT_ARTIFACTS).as_uri())
+
+    def check_reachable(self) -> None:
+        """Raise ``ValueError`` with the URI if the store cannot be read (e.g. a missing file)."""
+        if self.uri.startswith("sqlite:///"):
+            path = Path(self.uri[len("sqlite:///"):])
+            if not path.exists():
+                raise ValueError(f"MLflow store {self.uri!r} does not exist (no file {path})")
+        from mlflow.tracking import MlflowClient
+
+        try:
+            MlflowClient(self.uri).search_experiments(max_results=1)
+        except Exception as err:  # noqa: BLE001 - report any backend failure with the URI
+            raise ValueError(f"MLflow store {self.uri!r} is not reachable: {err}") from None
+
+
+def git_commit(cwd: str | Path | None = None) -> str:
+    """The current git commit of the project (``unknown`` outside a checkout)."""
+    env_commit = os.environ.get("CAST_RLLIB_GIT_COMMIT")
+    if env_commit:
+        return env_commit
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                             cwd=cwd or Path(__file__).resolve().parent, timeout=10)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"

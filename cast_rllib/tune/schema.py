@@ -1,0 +1,176 @@
+"""Sweep configs: YAML files validated against a schema on load (BenchMARL-style declarative).
+
+A sweep YAML has these keys (only ``name`` and ``grid`` are required)::
+
+    name: smoke                      # MLflow experiment name and Tune run directory
+    grid:                            # axes; every combination is one trial
+      method: [cast, episodic]       # cast cast_l ca_t gt gt_trans gt_team episodic ...
+      n_predators: [3]
+      variant: [nonlinear]           # linear | nonlinear
+      seed: [0, 1]
+      sign: [1, -1]                  # only methods with a learned reward get both signs
+    iterations: 5                    # training budget per trial (2000 env steps each)
+    checkpoint_every: 1
+    max_failures: 2                  # Tune FailureConfig: retries per trial
+    cpus_per_trial: 1
+    ppo: {...}                       # PPOSettings overrides (cast_rllib.algorithms)
+    redistribution: {...}            # RedistributionConfig overrides (cast_rllib.connectors)
+    rllib: {...}                     # AlgorithmConfig attribute overrides, passed through
+    env_config: {...}                # extra PredatorPreyEnv keys (e.g. prey_policy)
+
+Unknown keys, wrong types and empty axes raise :class:`SweepConfigError` naming the key and file.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from cast_rllib.connectors.methods import GROUND_TRUTH, PASSTHROUGH, all_methods
+
+AXES = ("method", "n_predators", "variant", "seed", "sign")
+AXIS_TYPES = {"method": str, "n_predators": int, "variant": str, "seed": int, "sign": int}
+DEFAULT_AXES = {"n_predators": [3], "variant": ["nonlinear"], "seed": [0], "sign": [1]}
+SIGNLESS = tuple(GROUND_TRUTH) + PASSTHROUGH  # methods whose rewards have no learned sign
+
+
+class SweepConfigError(ValueError):
+    """A sweep YAML that does not match the schema."""
+
+
+@dataclass
+class SweepConfig:
+    name: str
+    grid: dict[str, list[Any]]
+    iterations: int = 5
+    checkpoint_every: int = 1
+    max_failures: int = 2
+    cpus_per_trial: float = 1.0
+    ppo: dict[str, Any] = field(default_factory=dict)
+    redistribution: dict[str, Any] = field(default_factory=dict)
+    rllib: dict[str, Any] = field(default_factory=dict)
+    env_config: dict[str, Any] = field(default_factory=dict)
+    source: str = "<dict>"
+
+    def trials(self) -> list[dict[str, Any]]:
+        """The expanded grid: one dict of axis values per trial (sign collapsed to +1 for
+        methods without a learned reward; duplicates removed, order preserved)."""
+        axes = {**DEFAULT_AXES, **self.grid}
+        seen, out = set(), []
+        for values in itertools.product(*(axes[a] for a in AXES)):
+            trial = dict(zip(AXES, values))
+            if trial["method"] in SIGNLESS:
+                trial["sign"] = 1
+            key = tuple(trial.values())
+            if key not in seen:
+                seen.add(key)
+                out.append(trial)
+        return out
+
+    def trial_settings(self) -> dict[str, Any]:
+        """The settings every trial shares (go into each trial's config)."""
+        return {"iterations": self.iterations, "ppo": self.ppo,
+                "redistribution": self.redistribution, "rllib": self.rllib,
+                "env_config": self.env_config}
+
+
+def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> SweepConfig:
+    """Load and validate a sweep YAML; ``overrides`` are merged over the file's top level."""
+    path = Path(path)
+    if not path.exists():
+        raise SweepConfigError(f"{path}: no such sweep config")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise SweepConfigError(f"{path}: not valid YAML ({err})") from None
+    if not isinstance(data, dict):
+        raise SweepConfigError(f"{path}: the top level must be a mapping of keys")
+    data = _merge(data, overrides or {})
+    return parse_sweep(data, source=str(path))
+
+
+def parse_sweep(data: dict[str, Any], source: str = "<dict>") -> SweepConfig:
+    fields = {f.name: f for f in dataclasses.fields(SweepConfig)} 
+    allowed = sorted(set(fields) - {"source"})
+    unknown = sorted(set(data) - set(allowed))
+    if unknown:
+        raise SweepConfigError(f"{source}: unknown key(s) {unknown}; allowed: {allowed}")
+    for key in ("name", "grid"):
+        if key not in data:
+            raise SweepConfigError(f"{source}: missing required key {key!r}")
+    if not isinstance(data["name"], str) or not data["name"].strip():
+        raise SweepConfigError(f"{source}: 'name' must be a non-empty string")
+    grid = data["grid"]
+    if not isinstance(grid, dict) or not grid:
+        raise SweepConfigError(f"{source}: 'grid' must be a non-empty mapping of axes")
+    bad_axes = sorted(set(grid) - set(AXES))
+    if bad_axes:
+        raise SweepConfigError(f"{source}: unknown grid axis/axes {bad_axes}; allowed: {list(AXES)}")
+    if "method" not in grid:
+        raise SweepConfigError(f"{source}: grid.method is required")
+    for axis, values in grid.items():
+        if not isinstance(values, list) or not values:
+            raise SweepConfigError(f"{source}: grid.{axis} must be a non-empty list, got {values!r}")
+        want = AXIS_TYPES[axis]
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, want):
+                raise SweepConfigError(f"{source}: grid.{axis} values must be {want.__name__}, "
+                                       f"got {v!r}")
+    _check_values(grid, source)
+    for key in ("iterations", "checkpoint_every", "max_failures"):
+        if key in data and (isinstance(data[key], bool) or not isinstance(data[key], int)
+                            or data[key] < (0 if key == "max_failures" else 1)):
+            raise SweepConfigError(f"{source}: {key!r} must be a positive integer, got {data[key]!r}")
+    if "cpus_per_trial" in data and not (isinstance(data["cpus_per_trial"], (int, float))
+                                         and data["cpus_per_trial"] > 0):
+        raise SweepConfigError(f"{source}: 'cpus_per_trial' must be > 0")
+    for key in ("ppo", "redistribution", "rllib", "env_config"):
+        if key in data and not isinstance(data[key], dict):
+            raise SweepConfigError(f"{source}: {key!r} must be a mapping, got {data[key]!r}")
+    config = SweepConfig(**data, source=source)
+    _check_settings(config)
+    return config
+
+
+def _check_values(grid: dict[str, list[Any]], source: str) -> None:
+    for m in grid["method"]:
+        if m not in all_methods():
+            raise SweepConfigError(f"{source}: grid.method value {m!r} is not one of {all_methods()}")
+    for v in grid.get("variant", []):
+        if v not in ("linear", "nonlinear"):
+            raise SweepConfigError(f"{source}: grid.variant value {v!r} is not linear/nonlinear")
+    for s in grid.get("sign", []):
+        if s not in (1, -1):
+            raise SweepConfigError(f"{source}: grid.sign value {s!r} is not +1/-1")
+    for n in grid.get("n_predators", []):
+        if n < 1:
+            raise SweepConfigError(f"{source}: grid.n_predators value {n!r} must be >= 1")
+
+
+def _check_settings(config: SweepConfig) -> None:
+    """Let the training code validate the pass-through sections now, not mid-sweep."""
+    from cast_rllib.algorithms.ppo import _settings
+    from cast_rllib.connectors import RedistributionConfig
+    from cast_rllib.envs import PredatorPreyConfig
+
+    try:
+        _settings(config.ppo)
+        RedistributionConfig.from_dict({**config.redistribution, "method": "cast"})
+        PredatorPreyConfig.from_mapping(config.env_config)
+    except ValueError as err:
+        raise SweepConfigError(f"{config.source}: {err}") from None
+
+
+def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in extra.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out

@@ -1,0 +1,54 @@
+"""``CASTTrainable``: one sweep trial = one ``cast_ppo_config`` algorithm, as a Tune Trainable.
+
+Trial config: ``{"trial": {method, n_predators, variant, seed, sign}, "settings": {ppo,
+redistribution, rllib, env_config, iterations}}``. Each ``step`` is one ``Algorithm.train()``
+and reports the flat metric keys, ``env_steps``, the node id (for multi-node runs) and, for
+learned decomposers, the causal mask as the ``artifacts/causal_mask`` artifact.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import ray
+from ray import tune
+
+from cast_rllib.algorithms import cast_ppo_config
+from cast_rllib.training import flat_result
+
+
+def build_trial_config(config: dict[str, Any]):
+    trial, settings = config["trial"], config.get("settings", {})
+    return cast_ppo_config(trial["n_predators"], trial["variant"], trial["method"],
+                           trial["sign"], trial["seed"], env_config=settings.get("env_config"),
+                           ppo=settings.get("ppo"), redistribution=settings.get("redistribution"),
+                           **settings.get("rllib", {}))
+
+
+class CASTTrainable(tune.Trainable):
+    def setup(self, config: dict[str, Any]) -> None:
+        self.algo = build_trial_config(config).build_algo()
+
+    def step(self) -> dict[str, Any]:
+        result = flat_result(self.algo.train())
+        result.pop("iteration", None)
+        result["env_steps"] = result.pop("env_steps") or 0
+        result["node_id"] = ray.get_runtime_context().get_node_id()
+        connector = self.algo.learner_group._learner.reward_redistribution
+        decomposer = connector.decomposer
+        if decomposer is not None and hasattr(decomposer, "causal_mask"):
+            result["artifacts/causal_mask"] = {
+                "soft": decomposer.causal_mask(hard=False).tolist(),
+                "hard": decomposer.causal_mask(hard=True).tolist(),
+                "iteration": self.iteration + 1,
+            }
+        return {k: v for k, v in result.items() if v is not None}
+
+    def save_checkpoint(self, checkpoint_dir: str) -> None:
+        self.algo.save_to_path(checkpoint_dir)
+
+    def load_checkpoint(self, checkpoint: str) -> None:
+        self.algo.restore_from_path(checkpoint)
+
+    def cleanup(self) -> None:
+        self.algo.stop()

@@ -1,0 +1,156 @@
+"""Ray Tune sweeps tracked in MLflow, resumed after SIGKILL, and the report built from them."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import matplotlib.image as mpimg
+import pytest
+from mlflow.tracking import MlflowClient
+
+from cast_rllib.report import build_report
+from cast_rllib.tune import SweepConfigError, load_sweep, run_sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+SMOKE = ROOT / "tune_configs" / "smoke.yaml"
+TINY = {"ppo": {"train_batch_size": 500, "minibatch_size": 250, "evaluation_episodes": 4,
+                "num_envs_per_env_runner": 10},
+        "redistribution": {"warmup_episodes": 10, "fit_every": 1, "trans_steps": 3,
+                           "inv_steps": 3, "decomposer": {"batch_size": 32}}}
+
+
+def _runs(workdir: Path, experiment: str):
+    client = MlflowClient(f"sqlite:///{workdir / 'mlflow.db'}")
+    exp = client.get_experiment_by_name(experiment)
+    return client, client.search_runs([exp.experiment_id], filter_string="tags.trial_id != ''")
+
+
+@pytest.fixture(scope="module")
+def smoke_store(tmp_path_factory):
+    workdir = tmp_path_factory.mktemp("smoke")
+    sweep = load_sweep(SMOKE, {**TINY, "iterations": 2})
+    summary = run_sweep(sweep, storage_path=workdir / "cast_runs", workdir=workdir, verbose=0)
+    return workdir, sweep, summary
+
+
+def test_smoke_sweep_tracks_every_trial(smoke_store) -> None:
+    workdir, sweep, summary = smoke_store
+    assert summary["trials"] == 4 and summary["errors"] == []
+    client, runs = _runs(workdir, "smoke")
+    assert len(runs) == 4
+    seen = set()
+    for run in runs:
+        tags, params = run.data.tags, run.data.params
+        assert run.info.status == "FINISHED"
+        for key in ("method", "n_predators", "variant", "seed", "sign", "git_commit"):
+            assert tags[key], key
+        assert params["trial.method"] == tags["method"]
+        assert params["settings.iterations"] == "2"
+        seen.add((tags["method"], tags["seed"]))
+        for key in ("eval/episode_return_mean", "decomposition/spearman_individual",
+                    "train/episode_return_mean", "perf/env_steps_per_second"):
+            history = client.get_metric_history(run.info.run_id, key)
+            assert sorted(m.step for m in history) == [1, 2], key
+    assert seen == {("cast", "0"), ("cast", "1"), ("episodic", "0"), ("episodic", "1")}
+    cast_run = next(r for r in runs if r.data.tags["method"] == "cast")
+    assert "causal_mask.json" in [a.path for a in client.list_artifacts(cast_run.info.run_id)]
+
+
+def test_report_writes_every_file(smoke_store, tmp_path) -> None:
+    workdir, _, _ = smoke_store
+    out = build_report("smoke", tmp_path / "report", workdir=workdir)
+    for name in ("learning_curves.png", "spearman.md", "spearman.csv",
+                 "causal_structure_N3.png", "summary.md"):
+        assert (tmp_path / "report" / name).exists(), name
+    for name in ("learning_curves.png", "causal_structure_N3.png"):
+        assert mpimg.imread(tmp_path / "report" / name).ndim == 3
+    csv_rows = (tmp_path / "report" / "spearman.csv").read_text().strip().splitlines()
+    assert [r.split(",")[0] for r in csv_rows] == ["method", "cast", "episodic"]
+    assert "—" in (tmp_path / "report" / "spearman.md").read_text()  # N=6/15: marked gaps
+    assert "Runs: 4 (FINISHED: 4)" in (tmp_path / "report" / "summary.md").read_text()
+    assert out["runs"] == 4
+    client, runs = _runs(workdir, "smoke")
+    assert len(runs) == 4  # the report's own run is not a trial run
+    exp = client.get_experiment_by_name("smoke")
+    report_runs = client.search_runs([exp.experiment_id], filter_string="tags.report = 'true'")
+    assert report_runs and client.list_artifacts(report_runs[0].info.run_id)
+
+
+def test_report_errors_name_the_problem(tmp_path) -> None:
+    with pytest.raises(ValueError, match="does not exist"):
+        build_report("smoke", tmp_path / "r", tracking_uri=f"sqlite:///{tmp_path}/missing.db")
+    with pytest.raises(ValueError, match="file stores"):
+        build_report("smoke", tmp_path / "r", tracking_uri=f"file://{tmp_path}/mlruns")
+
+
+def _sweep_cmd(workdir: Path, *extra: str) -> list[str]:
+    override = json.dumps({**TINY, "name": "resume", "iterations": 3})
+    return [sys.executable, "-m", "cast_rllib.cli", "sweep", str(SMOKE), "--override", override,
+            *extra]
+
+
+def test_sweep_survives_sigkill_and_resumes_without_duplicates(tmp_path) -> None:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(_sweep_cmd(tmp_path), cwd=tmp_path, env=env, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 300
+        while not list((tmp_path / "cast_runs" / "resume").glob("*/checkpoint_000000")):
+            assert proc.poll() is None, "the sweep ended before its first checkpoint"
+            assert time.time() < deadline, "no checkpoint within 300 s"
+            time.sleep(1)
+        time.sleep(2)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    done = subprocess.run(_sweep_cmd(tmp_path, "--resume"), cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    summary = json.loads(done.stdout.strip().splitlines()[-1])
+    assert summary["trials"] == 4 and summary["errors"] == []
+    client, runs = _runs(tmp_path, "resume")
+    assert len(runs) == 4
+    assert len({r.data.tags["trial_id"] for r in runs}) == 4
+    for run in runs:
+        assert run.info.status == "FINISHED"
+        steps = {m.step for m in client.get_metric_history(run.info.run_id, "training_iteration")}
+        assert steps == {1, 2, 3}
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("text, match", [
+    ("name: x\ngrid: {method: [cast]}\nepochs: 3\n", r"unknown key\(s\) \['epochs'\]"),
+    ("name: x\ngrid: {method: [cast]}\niterations: many\n", "'iterations' must be a positive integer"),
+    ("name: x\ngrid: {}\n", "'grid' must be a non-empty mapping"),
+    ("name: x\ngrid: {method: []}\n", "grid.method must be a non-empty list"),
+    ("name: x\ngrid: {method: [cast], seed: [zero]}\n", "grid.seed values must be int"),
+    ("name: x\ngrid: {method: [magic]}\n", "grid.method value 'magic'"),
+    ("name: x\ngrid: {method: [cast], agents: [3]}\n", r"unknown grid axis/axes \['agents'\]"),
+    ("grid: {method: [cast]}\n", "missing required key 'name'"),
+    ("name: x\ngrid: {method: [cast]}\nppo: {lr_pi: 1}\n", "unknown PPO setting"),
+    ("name: x\ngrid: {method: [cast]}\nenv_config: {colour: red}\n", "unknown Predator-Prey"),
+    ("[1, 2]\n", "top level must be a mapping"),
+])
+def test_schema_errors_name_key_and_file(tmp_path, text, match) -> None:
+    path = _write(tmp_path, text)
+    with pytest.raises(SweepConfigError, match=match) as err:
+        load_sweep(path)
+    assert str(path) in str(err.value)
+
+
+def test_shipped_configs_parse() -> None:
+    counts = {p.stem: len(load_sweep(p).trials()) for p in (ROOT / "tune_configs").glob("*.yaml")}
+    assert counts["smoke"] == 4
+    assert counts["paper"] == 180  # 10 method/sign combinations x 3 N x 2 variants x 3 seeds
+    assert {"nonlinear_n3", "ablation"} <= set(counts)
