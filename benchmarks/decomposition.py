@@ -6,6 +6,8 @@
    ``use_next_obs``: pooled |Spearman| on held-out episodes of CAST (latent r) and CAST-L
    (Phi_trans's r_tilde) against the true individual reward, and the causal-mask AUROC.
 4. N=3 nonlinear: Spearman vs number of training episodes.
+5. STAS beside CAST on the same data and budget (synthetic and N=3 env episodes), and the fit
+   throughput ratio CAST / STAS.
 
 Spearman is |rho| (the sign is not identifiable). Ground truth is used for these metrics only.
 
@@ -20,7 +22,8 @@ import time
 import numpy as np
 import torch
 
-from cast_rllib.decomposition import CASTConfig, CASTModel, TrajectoryBatch
+from cast_rllib.decomposition import (CASTConfig, CASTModel, STASConfig, STASModel,
+                                      TrajectoryBatch)
 from cast_rllib.decomposition.metrics import causal_mask_auroc, spearman
 from cast_rllib.decomposition.synthetic import collect_env_episodes, synthetic_batch
 from cast_rllib.envs import PredatorPreyEnv
@@ -59,6 +62,24 @@ def fit_and_evaluate(train, test, truth, trans_steps: int, inv_steps: int, chunk
     for _ in range(chunks):
         model.fit(train, trans_steps=trans_steps // chunks, inv_steps=inv_steps // chunks)
     return (*evaluate(model, test, truth), time.perf_counter() - start)
+
+
+def stas_vs_cast(train, test, truth, updates: int, batch_size: int = 128) -> tuple:
+    """(CAST rho, STAS rho, CAST traj/s, STAS traj/s) at ``updates`` updates each (CAST:
+    ``updates`` Phi_trans + ``updates`` Phi_inv)."""
+    d, n = train.obs_dim, train.n_agents
+    cast = CASTModel(CASTConfig(obs_dim=d, n_actions=5, n_agents=n, batch_size=batch_size))
+    stas = STASModel(STASConfig(obs_dim=d, n_actions=5, n_agents=n, batch_size=batch_size))
+    t0 = time.perf_counter()
+    for _ in range(4):
+        cast.fit(train, trans_steps=updates // 4, inv_steps=updates // 4)
+    t1 = time.perf_counter()
+    for _ in range(4):
+        stas.fit(train, steps=updates // 4)
+    t2 = time.perf_counter()
+    rho_c = abs(spearman(cast.individual_rewards(test), truth.individual, test.mask))
+    rho_s = abs(spearman(stas.individual_rewards(test), truth.individual, test.mask))
+    return rho_c, rho_s, 2 * updates * batch_size / (t1 - t0), updates * batch_size / (t2 - t1)
 
 
 def main() -> None:
@@ -118,6 +139,24 @@ def main() -> None:
                             train.select(np.arange(k)), test, truth, trans, inv, use_next_obs=True)
                         print(f"| {k} | {cast:.3f} | {cast_l:.3f} | {auroc:.3f} |", flush=True)
                     print()
+
+    if "5" in args.sections:
+        print("\n## 5. STAS vs CAST, same data and budget (batch 128)\n")
+        print("| data | updates | CAST | STAS | CAST traj/s | STAS traj/s | CAST/STAS |")
+        print("|---|---|---|---|---|---|---|")
+        data = []
+        for mixture in ("identity", "nonlinear"):
+            train, _ = synthetic_batch(3000, horizon=10, mixture=mixture, seed=0)
+            test, truth = synthetic_batch(500, horizon=10, mixture=mixture, seed=1)
+            data.append((f"synthetic {mixture}", train, test, truth, int(1000 * s)))
+        for variant in ("linear", "nonlinear"):
+            train, _ = collect_env_episodes(int(7000 * s), seed=0, n_predators=3, variant=variant)
+            test, truth = collect_env_episodes(500, seed=1, n_predators=3, variant=variant)
+            data.append((f"env N=3 {variant}", train, test, truth, int(2000 * s)))
+        for name, train, test, truth, updates in data:
+            c, st, tc, ts = stas_vs_cast(train, test, truth, updates)
+            print(f"| {name} | {updates} | {c:.3f} | {st:.3f} | {tc:,.0f} | {ts:,.0f} "
+                  f"| {tc / ts:.2f} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -9,7 +9,6 @@ before GAE and the PPO loss (Eq. 6).
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -18,6 +17,7 @@ from ray.rllib.algorithms.ppo import PPOConfig
 
 from cast_rllib.algorithms.env_runner import CountingMultiAgentEnvRunner
 from cast_rllib.algorithms.metrics import CASTMetricsCallback
+from cast_rllib.configuration import check_keys
 from cast_rllib.connectors import CASTPPOTorchLearner, RedistributionConfig
 from cast_rllib.connectors.learner import STATE_KEY
 from cast_rllib.connectors.methods import check_method
@@ -127,8 +127,5 @@ def validate_config(config: PPOConfig) -> None:
 def _settings(ppo: PPOSettings | dict[str, Any] | None) -> PPOSettings:
     if ppo is None or isinstance(ppo, PPOSettings):
         return ppo or PPOSettings()
-    allowed = {f.name for f in dataclasses.fields(PPOSettings)}
-    unknown = sorted(set(ppo) - allowed)
-    if unknown:
-        raise ValueError(f"unknown PPO setting(s) {unknown}; allowed: {sorted(allowed)}")
+    check_keys(PPOSettings, ppo, "PPO setting")
     return PPOSettings(**ppo)

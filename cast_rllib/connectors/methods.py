@@ -1,7 +1,8 @@
 """The ``method`` switch of the reward redistribution (paper Sec. 3.2 / Fig. A2 ablations).
 
 * learned decomposers (fitted on episodes from Q alone): ``cast`` (iVAE latent r),
-  ``cast_l`` (Phi_trans's r_tilde), ``ca_t`` (per-step team sum of r_tilde to every agent);
+  ``cast_l`` (Phi_trans's r_tilde), ``ca_t`` (per-step team sum of r_tilde to every agent),
+  ``stas`` (the STAS baseline: Shapley attention, linear return decomposition);
 * ground truth from the env's infos (ablations, never a reward model): ``gt`` (individual r),
   ``gt_trans`` (transformed r_tilde), ``gt_team`` (team reward R_t to every agent);
 * ``episodic``: no rewrite, PPO sees the env's Q at the last step (no decomposition).
@@ -11,7 +12,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from cast_rllib.decomposition import CASTConfig, CASTLinear, CASTModel, CATeam, RewardDecomposer
+from cast_rllib.decomposition import (CASTConfig, CASTLinear, CASTModel, CATeam,
+                                      RewardDecomposer, STASConfig, STASModel)
 
 DecomposerFactory = Callable[[int, int, int, int, dict], RewardDecomposer]
 
@@ -23,10 +25,17 @@ def _cast_factory(cls: type[CASTModel]) -> DecomposerFactory:
     return make
 
 
+def _stas(obs_dim: int, n_actions: int, n_agents: int, seed: int, options: dict):
+    return STASModel(STASConfig.from_dict({**options, "obs_dim": obs_dim,
+                                           "n_actions": n_actions, "n_agents": n_agents,
+                                           "seed": seed}))
+
+
 LEARNED: dict[str, DecomposerFactory] = {
     "cast": _cast_factory(CASTModel),
     "cast_l": _cast_factory(CASTLinear),
     "ca_t": _cast_factory(CATeam),
+    "stas": _stas,  # Shapley-attention baseline; fits STASConfig.steps updates per fit
 }
 GROUND_TRUTH: dict[str, str] = {  # method -> info key
     "gt": "individual_reward",

@@ -30,6 +30,7 @@ import numpy as np
 from ray.rllib.connectors.connector_v2 import ConnectorV2
 from ray.rllib.core import ALL_MODULES
 
+from cast_rllib.configuration import check_keys
 from cast_rllib.connectors.buffer import TrajectoryBuffer
 from cast_rllib.connectors.episodes import EpisodeArrays, episodes_to_arrays, write_rewards
 from cast_rllib.connectors.methods import GROUND_TRUTH, LEARNED, check_method
@@ -72,11 +73,7 @@ class RedistributionConfig:
     @classmethod
     def from_dict(cls, values: dict[str, Any] | None) -> "RedistributionConfig":
         values = dict(values or {})
-        allowed = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - allowed)
-        if unknown:
-            raise ValueError(f"unknown reward-redistribution key(s) {unknown}; allowed: "
-                             f"{sorted(allowed)}")
+        check_keys(cls, values, "reward-redistribution key")
         return cls(**values)
 
     def to_dict(self) -> dict[str, Any]:

@@ -24,36 +24,25 @@ Phi_trans (held-out ``L_trans``) and Phi_inv (held-out negative ELBO) seen durin
 from __future__ import annotations
 
 import copy
-from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 import torch
 
+from cast_rllib.decomposition.base import DecomposerBase, Inputs
 from cast_rllib.decomposition.batch import TrajectoryBatch
 from cast_rllib.decomposition.config import CASTConfig
 from cast_rllib.decomposition.networks import CASTNetworks, gaussian_kl, gaussian_nll
-from cast_rllib.decomposition.normalization import RunningMoments
-
-INFERENCE_CHUNK = 1024  # episodes per forward pass at inference
 
 
-class _Inputs:
-    """Torch inputs of a set of episodes: features ``x``, one-hot ``a``/``e``, mask ``m``."""
-
-    def __init__(self, x: torch.Tensor, a: torch.Tensor, e: torch.Tensor, m: torch.Tensor,
-                 q: torch.Tensor) -> None:
-        self.x, self.a, self.e, self.m, self.q = x, a, e, m, q
-
-
-class CASTModel:
+class CASTModel(DecomposerBase):
     """The CAST reward decomposer (``method = "cast"``); see the module docstring."""
 
     method = "cast"
     trains_inv = True  # CAST-L / CA-T only need Phi_trans
 
     def __init__(self, config: CASTConfig) -> None:
-        self.config = config
+        super().__init__(config)
         c = config
         self._feat_dim = c.obs_dim * (2 if c.use_next_obs else 1)
         with torch.random.fork_rng(devices=[]):
@@ -67,16 +56,11 @@ class CASTModel:
             )
         self.opt_trans = torch.optim.Adam(self.nets.phi_trans.parameters(), lr=c.lr_trans)
         self.opt_inv = torch.optim.Adam(self.nets.inv_parameters(), lr=c.lr_inv)
-        self.obs_stats = RunningMoments(c.obs_dim)
-        self.q_stats = RunningMoments(1)
-        self.steps_stats = RunningMoments(1)  # real agent-steps per episode
         self.rt_mean = np.zeros(c.n_agents)
         self.rt_std = np.ones(c.n_agents)
         self.orientation = np.ones(c.n_agents)
         self.latent_mean = np.zeros(c.n_agents)
         self.latent_std = np.ones(c.n_agents)
-        self.rng = np.random.default_rng(c.seed)
-        self.torch_gen = torch.Generator().manual_seed(c.seed)
         self.n_fits = 0
         self.trans_updates = 0
         self.inv_updates = 0
@@ -128,7 +112,7 @@ class CASTModel:
         mean, std, orient = (torch.as_tensor(v, dtype=torch.float32) for v in
                              (self.latent_mean, self.latent_std, self.orientation))
 
-        def run(inp: _Inputs) -> torch.Tensor:
+        def run(inp: Inputs) -> torch.Tensor:
             mu, _ = self._posterior(inp, hard)
             return (mu - mean) / std * orient
         return self._map(batch, run)
@@ -147,48 +131,32 @@ class CASTModel:
 
     def state_dict(self) -> dict[str, Any]:
         return {
-            "method": self.method,
-            "config": self.config.to_dict(),
+            **self._base_state(),
             "nets": copy.deepcopy(self.nets.state_dict()),
             "opt_trans": copy.deepcopy(self.opt_trans.state_dict()),
             "opt_inv": copy.deepcopy(self.opt_inv.state_dict()),
-            "obs_stats": self.obs_stats.state_dict(),
-            "q_stats": self.q_stats.state_dict(), "steps_stats": self.steps_stats.state_dict(),
             "rt_mean": self.rt_mean.copy(), "rt_std": self.rt_std.copy(),
             "orientation": self.orientation.copy(),
             "latent_mean": self.latent_mean.copy(), "latent_std": self.latent_std.copy(),
-            "rng": copy.deepcopy(self.rng.bit_generator.state),
-            "torch_gen": self.torch_gen.get_state().clone(),
             "counters": (self.n_fits, self.trans_updates, self.inv_updates),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        saved = CASTConfig.from_dict(state["config"])
-        for key in ("obs_dim", "n_actions", "n_agents", "use_next_obs", "trans_hidden",
-                    "prior_hidden", "encoder_hidden", "decoder_hidden"):
-            if getattr(saved, key) != getattr(self.config, key):
-                raise ValueError(f"load_state_dict: saved {key}={getattr(saved, key)!r} differs "
-                                 f"from this model's {getattr(self.config, key)!r}")
-        if state.get("method") != self.method:
-            raise ValueError(f"load_state_dict: state of method {state.get('method')!r}, "
-                             f"this model is {self.method!r}")
+        self._load_base_state(state, ("obs_dim", "n_actions", "n_agents", "use_next_obs",
+                                      "trans_hidden", "prior_hidden", "encoder_hidden",
+                                      "decoder_hidden"))
         self.nets.load_state_dict(state["nets"])
         self.opt_trans.load_state_dict(state["opt_trans"])
         self.opt_inv.load_state_dict(state["opt_inv"])
-        self.obs_stats.load_state_dict(state["obs_stats"])
-        self.q_stats.load_state_dict(state["q_stats"])
-        self.steps_stats.load_state_dict(state["steps_stats"])
         self.rt_mean = np.array(state["rt_mean"])
         self.rt_std = np.array(state["rt_std"])
         self.orientation = np.array(state["orientation"])
         self.latent_mean = np.array(state["latent_mean"])
         self.latent_std = np.array(state["latent_std"])
-        self.rng.bit_generator.state = copy.deepcopy(state["rng"])
-        self.torch_gen.set_state(state["torch_gen"])
         self.n_fits, self.trans_updates, self.inv_updates = state["counters"]
 
     # ============================================================ training steps
-    def _fit_trans(self, batch: TrajectoryBatch, train_idx: np.ndarray, val: _Inputs | None,
+    def _fit_trans(self, batch: TrajectoryBatch, train_idx: np.ndarray, val: Inputs | None,
                    steps: int) -> dict[str, float]:
         """Phi_trans updates on L_trans (Sec. 2.3), keeping the best held-out state."""
         nets, select = self.nets, self.config.select_every
@@ -210,7 +178,7 @@ class CASTModel:
             nets.phi_trans.load_state_dict(best[1])
         return {"loss_trans": loss, "val_loss_trans": best[0] if val is not None else loss}
 
-    def _fit_inv(self, batch: TrajectoryBatch, train_idx: np.ndarray, val: _Inputs | None,
+    def _fit_inv(self, batch: TrajectoryBatch, train_idx: np.ndarray, val: Inputs | None,
                  steps: int) -> dict[str, float]:
         """Phi_inv updates on L_ELBO (Eq. 5), keeping the best held-out state."""
         select = self.config.select_every
@@ -233,7 +201,7 @@ class CASTModel:
             self.nets.load_state_dict(best[1], strict=False)
         return {"loss_elbo": loss, "val_loss_elbo": best[0] if val is not None else loss}
 
-    def _elbo_loss(self, inp: _Inputs, gen: torch.Generator) -> torch.Tensor:
+    def _elbo_loss(self, inp: Inputs, gen: torch.Generator) -> torch.Tensor:
         """Eq. 5 with a sampled latent (the reparameterisation trick), per real step."""
         c = self.config
         nets = self.nets
@@ -254,14 +222,14 @@ class CASTModel:
         return per_step + c.sparsity_lambda * mask_soft.sum()
 
     # ============================================================ selection / orientation
-    def _val_trans(self, val: _Inputs | None) -> float:
+    def _val_trans(self, val: Inputs | None) -> float:
         if val is None:
             return float("inf")
         with torch.no_grad():
             pred = (self.nets.transformed(val.x, val.a, val.e) * val.m[..., None]).sum(dim=(1, 2))
             return float(((val.q - pred) ** 2).mean())
 
-    def _val_elbo(self, val: _Inputs | None) -> float:
+    def _val_elbo(self, val: Inputs | None) -> float:
         if val is None or self.trans_updates == 0:
             return float("inf")
         with torch.no_grad():  # the same noise for every candidate of this fit
@@ -295,28 +263,18 @@ class CASTModel:
         return self.rt_mean.mean() - self.rt_mean
 
     # ================================================================== helpers
-    def _posterior(self, inp: _Inputs, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _posterior(self, inp: Inputs, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         ctx = self.nets.masked_context(inp.x, inp.a, inp.e, mask)
         return self.nets.encoder(ctx, self._standardised_rt(inp))
 
-    def _standardised_rt(self, inp: _Inputs) -> torch.Tensor:
+    def _standardised_rt(self, inp: Inputs) -> torch.Tensor:
         rt = self.nets.transformed(inp.x, inp.a, inp.e)
         mean = torch.as_tensor(self.rt_mean, dtype=torch.float32)
         std = torch.as_tensor(self.rt_std, dtype=torch.float32)
         return (rt - mean) / std * inp.m[..., None]
 
-    def _check(self, batch: TrajectoryBatch) -> None:
-        if not isinstance(batch, TrajectoryBatch):
-            raise ValueError(f"expected a TrajectoryBatch, got {type(batch).__name__}")
-        c = self.config
-        batch.check_compatible(c.obs_dim, c.n_actions, c.n_agents)
-        if c.use_next_obs and batch.next_obs is None:
-            raise ValueError("next_obs: required by CASTConfig.use_next_obs=True, but missing")
-
-    def _update_statistics(self, batch: TrajectoryBatch) -> None:
-        self.obs_stats.update(batch.obs[batch.mask].reshape(-1, self.config.obs_dim))
-        self.q_stats.update(batch.episode_return[:, None])
-        self.steps_stats.update((batch.lengths * self.config.n_agents)[:, None])
+    def _eval_mode(self) -> None:
+        self.nets.eval()
 
     def _update_rt_statistics(self, batch: TrajectoryBatch, idx: np.ndarray) -> None:
         if self.trans_updates == 0:
@@ -329,57 +287,6 @@ class CASTModel:
         self.rt_mean = real.mean(axis=0).astype(np.float64)
         self.rt_std = np.maximum(real.std(axis=0), 1e-6).astype(np.float64)
 
-    def _q_scale(self) -> float:
-        """Running std of Q: ``Phi_trans`` works in units of ``std(Q)``."""
-        return float(self.q_stats.std(1e-6)[0]) if self.q_stats.count > 1 else 1.0
-
-    def _step_baseline(self) -> float:
-        """``mean(Q) / mean(real agent-steps per episode)``: the part of Q spread evenly over
-        the agent-steps, so that Phi_trans regresses the centred, scaled return:
-        ``r_tilde = std(Q) * Phi_trans + baseline``."""
-        if self.q_stats.count == 0:
-            return 0.0
-        return float(self.q_stats.mean[0] / max(self.steps_stats.mean[0], 1.0))
-
-    def _split(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        perm = self.rng.permutation(n)
-        n_val = int(n * self.config.val_fraction) if n >= 20 else 0
-        return perm[n_val:], perm[:n_val]
-
-    def _minibatches(self, batch: TrajectoryBatch, idx: np.ndarray, steps: int
-                     ) -> Iterator[_Inputs]:
-        size = min(self.config.batch_size, idx.size)
-        for _ in range(steps):
-            yield self._inputs(batch, self.rng.choice(idx, size=size, replace=False))
-
-    def _inputs(self, batch: TrajectoryBatch, idx: np.ndarray | slice) -> _Inputs:
-        c = self.config
-        mean = self.obs_stats.mean.astype(np.float32)
-        std = self.obs_stats.std(c.obs_norm_eps).astype(np.float32)
-        x = (batch.obs[idx] - mean) / std
-        if c.use_next_obs:
-            x = np.concatenate([x, (batch.next_obs[idx] - mean) / std], axis=-1)
-        mask = batch.mask[idx]
-        actions = np.where(mask[..., None], batch.actions[idx], 0)
-        a = torch.nn.functional.one_hot(torch.as_tensor(actions), c.n_actions).float()
-        b, t = mask.shape
-        e = torch.eye(c.n_agents).expand(b, t, c.n_agents, c.n_agents)
-        steps = mask.sum(axis=1) * c.n_agents
-        q = (batch.episode_return[idx] - self._step_baseline() * steps) / self._q_scale()
-        q = torch.as_tensor(q, dtype=torch.float32)
-        return _Inputs(torch.as_tensor(x, dtype=torch.float32), a, e,
-                       torch.as_tensor(mask, dtype=torch.float32), q)
-
-    def _map(self, batch: TrajectoryBatch, fn) -> np.ndarray:
-        """Apply ``fn(inputs) -> [b, T, N]`` chunk-wise without gradients; masked steps -> 0."""
-        out = np.zeros(batch.mask.shape + (self.config.n_agents,), dtype=np.float32)
-        self.nets.eval()
-        with torch.no_grad():
-            for start in range(0, batch.n_episodes, INFERENCE_CHUNK):
-                sl = slice(start, start + INFERENCE_CHUNK)
-                inp = self._inputs(batch, sl)
-                out[sl] = (fn(inp) * inp.m[..., None]).numpy()
-        return out
 
 
 class CASTLinear(CASTModel):

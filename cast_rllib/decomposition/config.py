@@ -6,6 +6,8 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from cast_rllib.configuration import check_keys
+
 
 @dataclass
 class CASTConfig:
@@ -84,10 +86,7 @@ class CASTConfig:
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> "CASTConfig":
         """Build from a plain dict; unknown keys raise ``ValueError`` naming them."""
-        allowed = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - allowed)
-        if unknown:
-            raise ValueError(f"unknown CASTConfig key(s) {unknown}; allowed: {sorted(allowed)}")
+        check_keys(cls, values, "CASTConfig key")
         values = dict(values)
         for key in ("trans_hidden", "prior_hidden", "encoder_hidden", "decoder_hidden"):
             if key in values:

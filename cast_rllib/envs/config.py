@@ -17,12 +17,13 @@ Agents spawn uniformly in ``[-radius, radius]^2`` and landmarks in
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any, Union
 
 import numpy as np
+
+from cast_rllib.configuration import check_keys
 
 VARIANTS = ("linear", "nonlinear")
 REWARD_MODES = ("episodic", "team", "individual", "transformed")
@@ -114,12 +115,7 @@ class PredatorPreyConfig:
     def from_mapping(cls, config: Mapping[str, Any] | None) -> "PredatorPreyConfig":
         """Build from a dict (e.g. RLlib's ``env_config``); unknown keys raise ``ValueError``."""
         config = dict(config or {})
-        allowed = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(config) - allowed)
-        if unknown:
-            raise ValueError(
-                f"unknown Predator-Prey config key(s) {unknown}; allowed keys: {sorted(allowed)}"
-            )
+        check_keys(cls, config, "Predator-Prey config key")
         return cls(**config)
 
     @property

@@ -1,0 +1,141 @@
+"""Shared machinery of the episodic-return decomposers (CAST, STAS).
+
+Input checks, running statistics (observation standardisation, Q scale and baseline), the
+held-out split, minibatch sampling, torch input construction and chunked inference. The
+regression target of ``L = E (Q - sum_t sum_n r_hat)^2`` is ``(Q - b * #agent-steps) / std(Q)``
+with ``b`` the running mean of Q per real agent-step, so predictions map back to units of Q as
+``r = std(Q) * r_hat + b``.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+import torch
+
+from cast_rllib.decomposition.batch import TrajectoryBatch
+from cast_rllib.decomposition.normalization import RunningMoments
+
+INFERENCE_CHUNK = 1024  # episodes per forward pass at inference
+
+
+class Inputs:
+    """Torch inputs of a set of episodes: features ``x``, one-hot ``a``/``e``, mask ``m``,
+    scaled target ``q``."""
+
+    def __init__(self, x: torch.Tensor, a: torch.Tensor, e: torch.Tensor, m: torch.Tensor,
+                 q: torch.Tensor) -> None:
+        self.x, self.a, self.e, self.m, self.q = x, a, e, m, q
+
+
+class DecomposerBase:
+    """Common state and helpers; ``config`` needs ``obs_dim``, ``n_actions``, ``n_agents``,
+    ``seed``, ``batch_size``, ``use_next_obs``, ``obs_norm_eps`` and ``val_fraction``."""
+
+    method = "base"
+
+    def __init__(self, config: Any) -> None:
+        self.config = config
+        self.obs_stats = RunningMoments(config.obs_dim)
+        self.q_stats = RunningMoments(1)
+        self.steps_stats = RunningMoments(1)  # real agent-steps per episode
+        self.rng = np.random.default_rng(config.seed)
+        self.torch_gen = torch.Generator().manual_seed(config.seed)
+
+    def _base_state(self) -> dict[str, Any]:
+        return {
+            "method": self.method, "config": self.config.to_dict(),
+            "obs_stats": self.obs_stats.state_dict(), "q_stats": self.q_stats.state_dict(),
+            "steps_stats": self.steps_stats.state_dict(),
+            "rng": copy.deepcopy(self.rng.bit_generator.state),
+            "torch_gen": self.torch_gen.get_state().clone(),
+        }
+
+    def _load_base_state(self, state: dict[str, Any], structural: tuple[str, ...]) -> None:
+        saved = type(self.config).from_dict(state["config"])
+        for key in structural:
+            if getattr(saved, key) != getattr(self.config, key):
+                raise ValueError(f"load_state_dict: saved {key}={getattr(saved, key)!r} differs "
+                                 f"from this model's {getattr(self.config, key)!r}")
+        if state.get("method") != self.method:
+            raise ValueError(f"load_state_dict: state of method {state.get('method')!r}, "
+                             f"this model is {self.method!r}")
+        self.obs_stats.load_state_dict(state["obs_stats"])
+        self.q_stats.load_state_dict(state["q_stats"])
+        self.steps_stats.load_state_dict(state["steps_stats"])
+        self.rng.bit_generator.state = copy.deepcopy(state["rng"])
+        self.torch_gen.set_state(state["torch_gen"])
+
+    def _check(self, batch: TrajectoryBatch) -> None:
+        if not isinstance(batch, TrajectoryBatch):
+            raise ValueError(f"expected a TrajectoryBatch, got {type(batch).__name__}")
+        c = self.config
+        batch.check_compatible(c.obs_dim, c.n_actions, c.n_agents)
+        if c.use_next_obs and batch.next_obs is None:
+            raise ValueError("next_obs: required by CASTConfig.use_next_obs=True, but missing")
+
+    def _update_statistics(self, batch: TrajectoryBatch) -> None:
+        self.obs_stats.update(batch.obs[batch.mask].reshape(-1, self.config.obs_dim))
+        self.q_stats.update(batch.episode_return[:, None])
+        self.steps_stats.update((batch.lengths * self.config.n_agents)[:, None])
+
+    def _q_scale(self) -> float:
+        """Running std of Q: ``Phi_trans`` works in units of ``std(Q)``."""
+        return float(self.q_stats.std(1e-6)[0]) if self.q_stats.count > 1 else 1.0
+
+    def _step_baseline(self) -> float:
+        """``mean(Q) / mean(real agent-steps per episode)``: the part of Q spread evenly over
+        the agent-steps, so that Phi_trans regresses the centred, scaled return:
+        ``r_tilde = std(Q) * Phi_trans + baseline``."""
+        if self.q_stats.count == 0:
+            return 0.0
+        return float(self.q_stats.mean[0] / max(self.steps_stats.mean[0], 1.0))
+
+    def _split(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        perm = self.rng.permutation(n)
+        n_val = int(n * self.config.val_fraction) if n >= 20 else 0
+        return perm[n_val:], perm[:n_val]
+
+    def _minibatches(self, batch: TrajectoryBatch, idx: np.ndarray, steps: int
+                     ) -> Iterator[Inputs]:
+        size = min(self.config.batch_size, idx.size)
+        for _ in range(steps):
+            yield self._inputs(batch, self.rng.choice(idx, size=size, replace=False))
+
+    def _inputs(self, batch: TrajectoryBatch, idx: np.ndarray | slice) -> Inputs:
+        c = self.config
+        mean = self.obs_stats.mean.astype(np.float32)
+        std = self.obs_stats.std(c.obs_norm_eps).astype(np.float32)
+        x = (batch.obs[idx] - mean) / std
+        if c.use_next_obs:
+            x = np.concatenate([x, (batch.next_obs[idx] - mean) / std], axis=-1)
+        mask = batch.mask[idx]
+        actions = np.where(mask[..., None], batch.actions[idx], 0)
+        a = torch.nn.functional.one_hot(torch.as_tensor(actions), c.n_actions).float()
+        b, t = mask.shape
+        e = torch.eye(c.n_agents).expand(b, t, c.n_agents, c.n_agents)
+        steps = mask.sum(axis=1) * c.n_agents
+        q = (batch.episode_return[idx] - self._step_baseline() * steps) / self._q_scale()
+        q = torch.as_tensor(q, dtype=torch.float32)
+        return Inputs(torch.as_tensor(x, dtype=torch.float32), a, e,
+                       torch.as_tensor(mask, dtype=torch.float32), q)
+
+    def _map(self, batch: TrajectoryBatch, fn: Callable[[Inputs], torch.Tensor],
+             chunk: int = INFERENCE_CHUNK) -> np.ndarray:
+        """Apply ``fn(inputs) -> [b, T, N]`` chunk-wise without gradients; masked steps -> 0."""
+        out = np.zeros(batch.mask.shape + (self.config.n_agents,), dtype=np.float32)
+        self._eval_mode()
+        with torch.no_grad():
+            for start in range(0, batch.n_episodes, chunk):
+                sl = slice(start, start + chunk)
+                inp = self._inputs(batch, sl)
+                out[sl] = (fn(inp) * inp.m[..., None]).numpy()
+        return out
+
+
+
+    def _eval_mode(self) -> None:
+        """Put the model's torch modules in eval mode (overridden by subclasses)."""

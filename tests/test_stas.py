@@ -1,0 +1,77 @@
+"""STAS baseline: recovery on a linear decomposition, determinism, state, RLlib training."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from cast_rllib.decomposition import RewardDecomposer, STASConfig, STASModel
+from cast_rllib.decomposition.metrics import return_r2, spearman
+from cast_rllib.decomposition.stas import coalition_masks
+from cast_rllib.decomposition.synthetic import synthetic_batch
+from rllib_helpers import tiny_config
+
+SIZES = dict(horizon=10, n_agents=3, obs_dim=8)
+
+
+def _config(**kw) -> STASConfig:
+    return STASConfig(**{"obs_dim": 8, "n_actions": 5, "n_agents": 3, "embed_dim": 64,
+                         "n_layers": 2, "batch_size": 128, "lr": 1e-3, **kw})
+
+
+def test_linear_decomposition_recovery() -> None:
+    """Identity mixture; seed 0 reaches Spearman ~0.8 and R^2 ~0.9 after 1200 updates."""
+    train, _ = synthetic_batch(3000, mixture="identity", seed=0, **SIZES)
+    test, truth = synthetic_batch(500, mixture="identity", seed=1, **SIZES)
+    model = STASModel(_config())
+    assert isinstance(model, RewardDecomposer)
+    for _ in range(6):
+        model.fit(train, steps=200)
+    r_hat = model.redistribute(test)
+    assert spearman(r_hat, truth.individual, test.mask) >= 0.6
+    assert return_r2(r_hat, test.episode_return) >= 0.9
+
+
+def test_coalition_masks_follow_the_permutation() -> None:
+    masks = coalition_masks(torch.tensor([[2, 0, 1]]))[0]  # order: agent 2, then 0, then 1
+    assert masks.tolist() == [[True, False, True], [True, True, True], [False, False, True]]
+
+
+def test_deterministic_inference_state_round_trip_and_masking() -> None:
+    batch, _ = synthetic_batch(120, variable_length=True, seed=3, **SIZES)
+    a, b = STASModel(_config(seed=2)), STASModel(_config(seed=2))
+    for m in (a, b):
+        m.fit(batch, steps=4)
+    out = a.redistribute(batch)
+    np.testing.assert_array_equal(out, a.redistribute(batch))  # no sampling at inference
+    np.testing.assert_array_equal(out, b.redistribute(batch))  # same seed, same model
+    assert np.all(out[~batch.mask] == 0)
+    clone = STASModel(_config(seed=9))
+    clone.load_state_dict(a.state_dict())
+    np.testing.assert_array_equal(clone.redistribute(batch), out)
+    a.fit(batch, steps=2)
+    clone.fit(batch, steps=2)
+    np.testing.assert_array_equal(clone.redistribute(batch), a.redistribute(batch))
+    with pytest.raises(ValueError, match="embed_dim"):
+        STASModel(_config(embed_dim=32)).load_state_dict(a.state_dict())
+    big = STASModel(_config(n_agents=7))
+    assert big._eval_masks.shape == (32, 7, 7)  # fixed, seeded permutations beyond N=5
+
+
+def test_stas_trains_two_iterations_through_rllib() -> None:
+    algo = tiny_config("stas", redistribution={"warmup_episodes": 8, "fit_every": 1,
+                                                "decomposer": {"steps": 3, "embed_dim": 32,
+                                                               "n_layers": 1, "n_heads": 2,
+                                                               "batch_size": 16}}).build_algo()
+    try:
+        for _ in range(2):
+            result = algo.train()
+        conn = algo.learner_group._learner.reward_redistribution
+        assert conn.n_fits == 2 and conn.decomposer.method == "stas"
+        assert math.isfinite(result["decomposition/loss_trans"])
+        assert math.isfinite(result["decomposition/spearman_individual"])
+    finally:
+        algo.stop()
