@@ -159,47 +159,54 @@ class CASTModel(DecomposerBase):
     def _fit_trans(self, batch: TrajectoryBatch, train_idx: np.ndarray, val: Inputs | None,
                    steps: int) -> dict[str, float]:
         """Phi_trans updates on L_trans (Sec. 2.3), keeping the best held-out state."""
-        nets, select = self.nets, self.config.select_every
-        best = self._val_trans(val), copy.deepcopy(nets.phi_trans.state_dict())
-        loss = float("nan")
-        for step, inp in enumerate(self._minibatches(batch, train_idx, steps), start=1):
-            pred = (nets.transformed(inp.x, inp.a, inp.e) * inp.m[..., None]).sum(dim=(1, 2))
-            loss_t = ((inp.q - pred) ** 2).mean()
-            self.opt_trans.zero_grad(set_to_none=True)
-            loss_t.backward()
-            self.opt_trans.step()
-            self.trans_updates += 1
-            loss = float(loss_t.detach())
-            if val is not None and (step % select == 0 or step == steps):
-                score = self._val_trans(val)
-                if score < best[0]:
-                    best = score, copy.deepcopy(nets.phi_trans.state_dict())
-        if val is not None:
-            nets.phi_trans.load_state_dict(best[1])
-        return {"loss_trans": loss, "val_loss_trans": best[0] if val is not None else loss}
+        trans = self.nets.phi_trans
+
+        def loss_fn(inp: Inputs) -> torch.Tensor:
+            pred = (self.nets.transformed(inp.x, inp.a, inp.e) * inp.m[..., None]).sum(dim=(1, 2))
+            return ((inp.q - pred) ** 2).mean()
+
+        loss, best = self._train_selected(
+            batch, train_idx, val, steps, loss_fn, self.opt_trans, self._val_trans,
+            lambda: copy.deepcopy(trans.state_dict()), trans.load_state_dict)
+        self.trans_updates += steps
+        return {"loss_trans": loss, "val_loss_trans": best}
 
     def _fit_inv(self, batch: TrajectoryBatch, train_idx: np.ndarray, val: Inputs | None,
                  steps: int) -> dict[str, float]:
         """Phi_inv updates on L_ELBO (Eq. 5), keeping the best held-out state."""
+        def inv_state() -> dict[str, torch.Tensor]:
+            return copy.deepcopy({k: v for k, v in self.nets.state_dict().items()
+                                  if not k.startswith("phi_trans.")})
+
+        loss, best = self._train_selected(
+            batch, train_idx, val, steps, lambda inp: self._elbo_loss(inp, self.torch_gen),
+            self.opt_inv, self._val_elbo, inv_state,
+            lambda state: self.nets.load_state_dict(state, strict=False))
+        self.inv_updates += steps
+        return {"loss_elbo": loss, "val_loss_elbo": best}
+
+    def _train_selected(self, batch, train_idx, val, steps, loss_fn, optimizer, val_fn,
+                        get_state, set_state) -> tuple[float, float]:
+        """``steps`` optimiser updates on ``loss_fn``; every ``select_every`` updates (and at the
+        end) score the held-out split with ``val_fn`` and finally restore the best state seen
+        (the starting state included). Returns (last train loss, best held-out loss)."""
         select = self.config.select_every
-        inv_state = lambda: copy.deepcopy(  # noqa: E731
-            {k: v for k, v in self.nets.state_dict().items() if not k.startswith("phi_trans.")})
-        best = self._val_elbo(val), inv_state()
+        best = val_fn(val), get_state()
         loss = float("nan")
         for step, inp in enumerate(self._minibatches(batch, train_idx, steps), start=1):
-            loss_t = self._elbo_loss(inp, self.torch_gen)
-            self.opt_inv.zero_grad(set_to_none=True)
+            loss_t = loss_fn(inp)
+            optimizer.zero_grad(set_to_none=True)
             loss_t.backward()
-            self.opt_inv.step()
-            self.inv_updates += 1
+            optimizer.step()
             loss = float(loss_t.detach())
             if val is not None and (step % select == 0 or step == steps):
-                score = self._val_elbo(val)
+                score = val_fn(val)
                 if score < best[0]:
-                    best = score, inv_state()
-        if val is not None:
-            self.nets.load_state_dict(best[1], strict=False)
-        return {"loss_elbo": loss, "val_loss_elbo": best[0] if val is not None else loss}
+                    best = score, get_state()
+        if val is None:
+            return loss, loss
+        set_state(best[1])
+        return loss, best[0]
 
     def _elbo_loss(self, inp: Inputs, gen: torch.Generator) -> torch.Tensor:
         """Eq. 5 with a sampled latent (the reparameterisation trick), per real step."""
