@@ -87,6 +87,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--scale", type=float, default=1.0, help="multiplies episodes and steps")
     ap.add_argument("--sections", default="1234")
+    ap.add_argument("--agents", default="3,6,15", help="N values for sections 3-4")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     s = args.scale
@@ -117,8 +118,13 @@ def main() -> None:
         print("\n## 3. Random-policy Predator-Prey episodes (held-out 500 episodes, batch 128)\n")
         print("| N | variant | train episodes | updates trans/inv | next obs | CAST | CAST-L "
               "| mask AUROC | fit s |\n|---|---|---|---|---|---|---|---|---|")
-        plan = {3: (14000, 4000, 2000), 6: (5000, 2000, 1000), 15: (2000, 1000, 500)}
+        # N=3 is the calibration note's full budget (14k episodes, 8k Phi_trans / 3k Phi_inv
+        # updates); N=6/15 are scaled down to what one core fits in about 15 minutes.
+        plan = {3: (14000, 8000, 3000), 6: (5000, 2000, 1000), 15: (2000, 1000, 500)}
+        wanted = {int(n) for n in args.agents.split(",")}
         for n, (episodes, trans, inv) in plan.items():
+            if n not in wanted:
+                continue
             episodes, trans, inv = int(episodes * s), int(trans * s), int(inv * s)
             for variant in ("linear", "nonlinear"):
                 train, _ = collect_env_episodes(episodes, seed=0, n_predators=n, variant=variant)

@@ -12,13 +12,11 @@ Learned methods use sign +1 (the orientation of the latent is fixed label-free, 
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
-import numpy as np
+from sweep_table import run_and_tabulate
 
-from cast_rllib.report.data import RETURN, SPEARMAN, load_runs
-from cast_rllib.tune import parse_sweep, run_sweep
+from cast_rllib.tune import parse_sweep
 
 METHODS = ["cast", "cast_l", "ca_t", "gt", "episodic"]
 
@@ -29,7 +27,6 @@ def main() -> None:
     ap.add_argument("--workdir", default="/tmp/cast_learning")
     ap.add_argument("--seeds", type=int, default=3)
     args = ap.parse_args()
-    workdir = Path(args.workdir)
     sweep = parse_sweep({
         "name": "learning_n3", "iterations": args.iterations, "checkpoint_every": 10,
         "grid": {"method": METHODS, "n_predators": [3], "variant": ["nonlinear"],
@@ -38,18 +35,7 @@ def main() -> None:
         "redistribution": {"async_fit": True, "fit_every": 5, "warmup_episodes": 160,
                            "decomposer": {"batch_size": 256}},
     }, source="benchmarks/learning.py")
-    run_sweep(sweep, storage_path=workdir / "cast_runs", workdir=workdir, verbose=0)
-    runs = load_runs("learning_n3", workdir=workdir)
-    print(f"\n{args.iterations} iterations x 2000 env steps, {args.seeds} seeds\n")
-    print("| method | final eval return Q | final Spearman (individual) | runs |")
-    print("|---|---|---|---|")
-    for method in METHODS:
-        sel = [r for r in runs if r.method == method]
-        ret = [r.final(RETURN, last=3) for r in sel]
-        rho = [r.final(SPEARMAN, last=3) for r in sel]
-        fmt = lambda v: (f"{np.mean(v):.2f} ± {np.std(v):.2f}"  # noqa: E731
-                         if v and all(math.isfinite(x) for x in v) else "—")
-        print(f"| {method} | {fmt(ret)} | {fmt(rho)} | {len(sel)} |")
+    run_and_tabulate(sweep, Path(args.workdir), METHODS, ["nonlinear"])
 
 
 if __name__ == "__main__":

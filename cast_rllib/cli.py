@@ -75,14 +75,14 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from cast_rllib.connectors.methods import all_methods
+    from cast_rllib.algorithms.registry import experiment_methods
 
     parser = argparse.ArgumentParser(prog="cast-rllib", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    tr = sub.add_parser("train", help="train shared-parameter PPO predators with a method")
+    tr = sub.add_parser("train", help="train the predators with a method (PPO + reward decomposition, or a baseline)")
     tr.add_argument("--n-predators", type=int, default=3)
     tr.add_argument("--variant", choices=["linear", "nonlinear"], default="nonlinear")
-    tr.add_argument("--method", choices=all_methods(), default="cast")
+    tr.add_argument("--method", choices=experiment_methods(), default="cast")
     tr.add_argument("--sign", type=int, choices=[1, -1], default=1)
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--iterations", type=int, default=200)

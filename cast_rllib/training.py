@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-from cast_rllib.algorithms import cast_ppo_config
+from cast_rllib.algorithms.registry import build_config
 
 PROGRESS_KEYS = ("eval/episode_return_mean", "decomposition/spearman_individual",
                  "perf/env_steps_per_second")
@@ -42,8 +42,9 @@ def flat_result(result: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def train(args: TrainArgs, stdout: TextIO = sys.stdout, stderr: TextIO = sys.stderr) -> dict:
+def train(args: TrainArgs, stdout: TextIO | None = None, stderr: TextIO | None = None) -> dict:
     """Train ``args.iterations`` iterations in total (resuming counts the finished ones)."""
+    stdout, stderr = stdout or sys.stdout, stderr or sys.stderr  # resolved at call time
     from ray.rllib.algorithms.algorithm import Algorithm
 
     ckpt_dir = Path(args.checkpoint_dir).resolve() if args.checkpoint_dir else None
@@ -55,15 +56,15 @@ def train(args: TrainArgs, stdout: TextIO = sys.stdout, stderr: TextIO = sys.std
         if saved["args"]["method"] != args.method or saved["args"]["n_predators"] != args.n_predators:
             raise ValueError(f"--resume: checkpoint in {ckpt_dir} is for {saved['args']}, "
                              "not these flags")
-        cast_ppo_config(args.n_predators, args.variant, args.method, args.sign, args.seed)
+        build_config(args.n_predators, args.variant, args.method, args.sign, args.seed)
         algo = Algorithm.from_checkpoint(str(ckpt_dir / "checkpoint"))
         print(f"resumed from {ckpt_dir} at iteration {algo.iteration}", file=stderr)
     else:
         if ckpt_dir is not None and (ckpt_dir / "checkpoint").exists():
             raise ValueError(f"{ckpt_dir} already holds a checkpoint: pass --resume or another "
                              "--checkpoint-dir")
-        algo = cast_ppo_config(args.n_predators, args.variant, args.method, args.sign,
-                               args.seed).build_algo()
+        algo = build_config(args.n_predators, args.variant, args.method, args.sign,
+                            args.seed).build_algo()
     last: dict[str, Any] = {}
     start = time.perf_counter()
     try:

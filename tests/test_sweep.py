@@ -16,6 +16,7 @@ from mlflow.tracking import MlflowClient
 
 from cast_rllib.report import build_report
 from cast_rllib.tune import SweepConfigError, load_sweep, run_sweep
+from cast_rllib.tune.schema import parse_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 SMOKE = ROOT / "tune_configs" / "smoke.yaml"
@@ -141,6 +142,8 @@ def _write(tmp_path: Path, text: str) -> Path:
     ("name: x\ngrid: {method: [cast]}\nppo: {lr_pi: 1}\n", "unknown PPO setting"),
     ("name: x\ngrid: {method: [cast]}\nenv_config: {colour: red}\n", "unknown Predator-Prey"),
     ("[1, 2]\n", "top level must be a mapping"),
+    ("name: x\ngrid: {method: [qmix]}\nbaselines: {qmix: {eps: 1}}\n", "baselines.qmix setting"),
+    ("name: x\ngrid: {method: [qmix]}\nbaselines: {vdn: {}}\n", "'vdn' is not one of"),
 ])
 def test_schema_errors_name_key_and_file(tmp_path, text, match) -> None:
     path = _write(tmp_path, text)
@@ -154,3 +157,10 @@ def test_shipped_configs_parse() -> None:
     assert counts["smoke"] == 4
     assert counts["paper"] == 180  # 10 method/sign combinations x 3 N x 2 variants x 3 seeds
     assert {"nonlinear_n3", "ablation"} <= set(counts)
+    assert counts["baselines"] == 42  # 7 methods x 2 variants x 3 seeds (baselines: sign +1)
+
+
+def test_baselines_collapse_the_sign_axis() -> None:
+    sweep = parse_sweep({"name": "x", "grid": {"method": ["qmix", "cast"], "sign": [1, -1]}})
+    assert [(t["method"], t["sign"]) for t in sweep.trials()] == [
+        ("qmix", 1), ("cast", 1), ("cast", -1)]

@@ -15,20 +15,18 @@ from typing import Any
 
 from ray.rllib.algorithms.ppo import PPOConfig
 
-from cast_rllib.algorithms.env_runner import CountingMultiAgentEnvRunner
-from cast_rllib.algorithms.metrics import CASTMetricsCallback
+from cast_rllib.algorithms.harness import (SHARED_MODULE, HarnessSettings, apply_harness,
+                                          apply_overrides, resolve_env)
 from cast_rllib.configuration import check_keys
 from cast_rllib.connectors import CASTPPOTorchLearner, RedistributionConfig
 from cast_rllib.connectors.learner import STATE_KEY
 from cast_rllib.connectors.methods import check_method
-from cast_rllib.envs import ENV_NAME, register
-
-SHARED_MODULE = "shared"
 
 
 @dataclass
-class PPOSettings:
-    """PPO and sampling settings (paper Table A3 / App. I.4 where given; the rest ours)."""
+class PPOSettings(HarnessSettings):
+    """PPO settings (paper Table A3 / App. I.4 where given; the rest ours), plus the
+    harness's sampling and evaluation settings."""
 
     lr: float = 1e-4  # Table A3: Phi_pi learning rate
     gamma: float = 1.0  # I.4: discount factor 1.00
@@ -40,13 +38,6 @@ class PPOSettings:
     # The only reward may be a large terminal Q: never clip the value loss (notes §2, §9).
     vf_clip_param: float = math.inf
     hidden: tuple[int, ...] = (64, 64)  # Table A2: policy/critic FC64-FC64
-    num_env_runners: int = 0  # 0: sample in the trainer process (fits 2 CPUs, notes §7-8)
-    # Batched inference, the main throughput lever: 80 x 25-step episodes = one 2000-step
-    # iteration per sample() call (benchmarks/README.md).
-    num_envs_per_env_runner: int = 80
-    evaluation_interval: int = 1  # I.4: "validation is performed per training epoch"
-    evaluation_episodes: int = 30  # Table A3: evaluation episodes
-    evaluation_explore: bool = False  # greedy evaluation policy
 
 
 def cast_ppo_config(n_predators: int = 3, variant: str = "nonlinear", method: str = "cast",
@@ -74,41 +65,18 @@ def cast_ppo_config(n_predators: int = 3, variant: str = "nonlinear", method: st
     settings = _settings(ppo)
     red = RedistributionConfig.from_dict({**(redistribution or {}), "method": method,
                                           "sign": sign, "seed": seed})
-    if env is None:
-        register()
-        env = ENV_NAME
-        env_config = {"n_predators": n_predators, "variant": variant, "reward_mode": "episodic",
-                      **(env_config or {})}
-    env_config = {**(env_config or {}), "seed": seed}
+    env, env_config = resolve_env(n_predators, variant, seed, env, env_config)
     config = (
-        PPOConfig()
-        .environment(env, env_config=env_config, disable_env_checking=True)
-        .env_runners(env_runner_cls=CountingMultiAgentEnvRunner,
-                     num_env_runners=settings.num_env_runners,
-                     num_envs_per_env_runner=settings.num_envs_per_env_runner,
-                     batch_mode="complete_episodes")
-        .multi_agent(policies={SHARED_MODULE},
-                     policy_mapping_fn=lambda agent_id, episode, **kw: SHARED_MODULE)
+        apply_harness(PPOConfig(), env, env_config, seed, settings, settings.train_batch_size)
         .rl_module(model_config={"fcnet_hiddens": list(settings.hidden),
                                  "vf_share_layers": False})
         .training(lr=settings.lr, gamma=settings.gamma, lambda_=settings.lambda_,
-                  train_batch_size_per_learner=settings.train_batch_size,
                   minibatch_size=settings.minibatch_size, num_epochs=settings.num_epochs,
                   entropy_coeff=settings.entropy_coeff, vf_clip_param=settings.vf_clip_param)
-        .learners(num_learners=0, learner_class=CASTPPOTorchLearner,
+        .learners(learner_class=CASTPPOTorchLearner,
                   learner_config_dict={STATE_KEY: red.to_dict()})
-        .evaluation(evaluation_interval=settings.evaluation_interval or None,
-                    evaluation_duration=settings.evaluation_episodes,
-                    evaluation_duration_unit="episodes",
-                    evaluation_config={"explore": settings.evaluation_explore})
-        .callbacks(CASTMetricsCallback)
-        .debugging(seed=seed)
     )
-    if overrides:
-        unknown = sorted(k for k in overrides if not hasattr(config, k))
-        if unknown:
-            raise ValueError(f"unknown AlgorithmConfig override(s) {unknown}")
-        config.update_from_dict(overrides)
+    apply_overrides(config, overrides)
     validate_config(config)
     return config
 

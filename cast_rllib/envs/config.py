@@ -78,6 +78,8 @@ class PredatorPreyConfig:
         n_prey / n_landmarks: ``None`` = preset.
         seed: seed of the env's random generator (spawn positions, random prey).
         time_feature: append t / T to each predator observation (off: mpe2 layout).
+        agent_id_feature: append the predator's one-hot index (length N) to its observation
+            (after the time feature), for parameter-shared value methods such as QMIX.
     """
 
     n_predators: int = 3
@@ -89,6 +91,7 @@ class PredatorPreyConfig:
     n_landmarks: int | None = None
     seed: int | None = None
     time_feature: bool = False
+    agent_id_feature: bool = False
 
     def __post_init__(self) -> None:
         _check_int("n_predators", self.n_predators, minimum=1)
@@ -101,8 +104,9 @@ class PredatorPreyConfig:
             _check_int("n_landmarks", self.n_landmarks, minimum=0)
         if self.seed is not None:
             _check_int("seed", self.seed, minimum=0)
-        if not isinstance(self.time_feature, (bool, np.bool_)):
-            raise ValueError(f"time_feature must be a bool, got {self.time_feature!r}")
+        for name in ("time_feature", "agent_id_feature"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
         if isinstance(self.prey_policy, str):
             _check_choice("prey_policy", self.prey_policy, PREY_POLICIES)
         elif not callable(self.prey_policy):

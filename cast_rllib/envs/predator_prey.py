@@ -34,6 +34,13 @@ from cast_rllib.envs.physics import N_ACTIONS, World, WorldSpec
 from cast_rllib.envs.prey import make_prey_policy
 
 _VALID_ACTIONS = frozenset(range(N_ACTIONS))
+
+
+def _scalar(action: Any) -> Any:
+    """A 0-d integer array as a Python int; anything else unchanged (validated after)."""
+    if isinstance(action, np.ndarray) and action.ndim == 0 and action.dtype.kind in "iu":
+        return int(action)
+    return None if isinstance(action, np.ndarray) else action
 _DIST_COEF = np.array(-0.1)  # r_i = -0.1 * min_j d_ij + 10 * #catches (Appendix G.1)
 _CATCH_BONUS = np.array(10.0)
 STATE_KEYS = ("predator_pos", "predator_vel", "prey_pos", "prey_vel", "landmark_pos")
@@ -64,7 +71,8 @@ class PredatorPreyEnv(ParallelEnv):
         self.max_steps = cfg.max_steps
         self.possible_agents = [f"predator_{i}" for i in range(cfg.n_predators)]
         self.agents: list[str] = []
-        obs_dim = self.spec.predator_obs_dim + int(cfg.time_feature)
+        obs_dim = (self.spec.predator_obs_dim + int(cfg.time_feature)
+                   + cfg.n_predators * int(cfg.agent_id_feature))
         obs_space = spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32)
         self.observation_spaces = {a: obs_space for a in self.possible_agents}
         self.action_spaces = {a: spaces.Discrete(N_ACTIONS) for a in self.possible_agents}
@@ -153,7 +161,12 @@ class PredatorPreyEnv(ParallelEnv):
             pred = [actions[a] for a in agents]
         except KeyError as err:
             raise ValueError(f"missing action for agent {err.args[0]!r}") from None
-        if not _VALID_ACTIONS.issuperset(pred):
+        try:
+            valid = _VALID_ACTIONS.issuperset(pred)
+        except TypeError:  # e.g. 0-d integer arrays (RLlib's stateful-module path)
+            pred = [_scalar(x) for x in pred]
+            valid = _VALID_ACTIONS.issuperset(pred)
+        if not valid:
             raise ValueError(f"actions must be integers in 0..{N_ACTIONS - 1}, got {actions!r}")
         joint[:n] = pred
         joint[n:] = self._prey_actions(self.world)
@@ -199,6 +212,8 @@ class PredatorPreyEnv(ParallelEnv):
     def _observations(self) -> dict[str, np.ndarray]:
         time_value = self.t / self.max_steps if self.config.time_feature else None
         obs = self.world.predator_observations(time_value).astype(np.float32)
+        if self.config.agent_id_feature:
+            obs = np.concatenate([obs, np.eye(len(obs), dtype=np.float32)], axis=1)
         return dict(zip(self.possible_agents, obs))
 
     render_mode = None

@@ -31,12 +31,14 @@ from typing import Any
 
 import yaml
 
-from cast_rllib.connectors.methods import GROUND_TRUTH, PASSTHROUGH, all_methods
+from cast_rllib.algorithms.registry import experiment_methods
+from cast_rllib.algorithms.team import BASELINES
+from cast_rllib.connectors.methods import GROUND_TRUTH, PASSTHROUGH
 
 AXES = ("method", "n_predators", "variant", "seed", "sign")
 AXIS_TYPES = {"method": str, "n_predators": int, "variant": str, "seed": int, "sign": int}
 DEFAULT_AXES = {"n_predators": [3], "variant": ["nonlinear"], "seed": [0], "sign": [1]}
-SIGNLESS = tuple(GROUND_TRUTH) + PASSTHROUGH  # methods whose rewards have no learned sign
+SIGNLESS = tuple(GROUND_TRUTH) + PASSTHROUGH + tuple(BASELINES)  # no learned reward sign
 
 
 class SweepConfigError(ValueError):
@@ -53,6 +55,7 @@ class SweepConfig:
     cpus_per_trial: float = 1.0
     ppo: dict[str, Any] = field(default_factory=dict)
     redistribution: dict[str, Any] = field(default_factory=dict)
+    baselines: dict[str, Any] = field(default_factory=dict)  # {qmix: {...}, coma: ..., sqddpg: ...}
     rllib: dict[str, Any] = field(default_factory=dict)
     env_config: dict[str, Any] = field(default_factory=dict)
     source: str = "<dict>"
@@ -75,7 +78,8 @@ class SweepConfig:
     def trial_settings(self) -> dict[str, Any]:
         """The settings every trial shares (go into each trial's config)."""
         return {"iterations": self.iterations, "ppo": self.ppo,
-                "redistribution": self.redistribution, "rllib": self.rllib,
+                "redistribution": self.redistribution, "baselines": self.baselines,
+                "rllib": self.rllib,
                 "env_config": self.env_config}
 
 
@@ -129,7 +133,7 @@ def parse_sweep(data: dict[str, Any], source: str = "<dict>") -> SweepConfig:
     if "cpus_per_trial" in data and not (isinstance(data["cpus_per_trial"], (int, float))
                                          and data["cpus_per_trial"] > 0):
         raise SweepConfigError(f"{source}: 'cpus_per_trial' must be > 0")
-    for key in ("ppo", "redistribution", "rllib", "env_config"):
+    for key in ("ppo", "redistribution", "baselines", "rllib", "env_config"):
         if key in data and not isinstance(data[key], dict):
             raise SweepConfigError(f"{source}: {key!r} must be a mapping, got {data[key]!r}")
     config = SweepConfig(**data, source=source)
@@ -139,8 +143,9 @@ def parse_sweep(data: dict[str, Any], source: str = "<dict>") -> SweepConfig:
 
 def _check_values(grid: dict[str, list[Any]], source: str) -> None:
     for m in grid["method"]:
-        if m not in all_methods():
-            raise SweepConfigError(f"{source}: grid.method value {m!r} is not one of {all_methods()}")
+        if m not in experiment_methods():
+            raise SweepConfigError(f"{source}: grid.method value {m!r} is not one of "
+                                   f"{experiment_methods()}")
     for v in grid.get("variant", []):
         if v not in ("linear", "nonlinear"):
             raise SweepConfigError(f"{source}: grid.variant value {v!r} is not linear/nonlinear")
@@ -155,12 +160,14 @@ def _check_values(grid: dict[str, list[Any]], source: str) -> None:
 def _check_settings(config: SweepConfig) -> None:
     """Let the training code validate the pass-through sections now, not mid-sweep."""
     from cast_rllib.algorithms.ppo import _settings
+    from cast_rllib.algorithms.registry import check_baseline_settings
     from cast_rllib.connectors import RedistributionConfig
     from cast_rllib.envs import PredatorPreyConfig
 
     try:
         _settings(config.ppo)
         RedistributionConfig.from_dict({**config.redistribution, "method": "cast"})
+        check_baseline_settings(config.baselines)
         PredatorPreyConfig.from_mapping(config.env_config)
     except ValueError as err:
         raise SweepConfigError(f"{config.source}: {err}") from None

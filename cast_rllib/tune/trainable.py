@@ -1,7 +1,7 @@
-"""``CASTTrainable``: one sweep trial = one ``cast_ppo_config`` algorithm, as a Tune Trainable.
+"""``CASTTrainable``: one sweep trial = one algorithm of ``build_config`` (PPO + method, or a baseline), as a Tune Trainable.
 
 Trial config: ``{"trial": {method, n_predators, variant, seed, sign}, "settings": {ppo,
-redistribution, rllib, env_config, iterations}}``. Each ``step`` is one ``Algorithm.train()``
+redistribution, baselines, rllib, env_config, iterations}}``. Each ``step`` is one ``Algorithm.train()``
 and reports the flat metric keys, ``env_steps``, the node id (for multi-node runs) and, for
 learned decomposers, the causal mask as the ``artifacts/causal_mask`` artifact.
 """
@@ -13,16 +13,16 @@ from typing import Any
 import ray
 from ray import tune
 
-from cast_rllib.algorithms import cast_ppo_config
+from cast_rllib.algorithms.registry import build_config
 from cast_rllib.training import flat_result
 
 
 def build_trial_config(config: dict[str, Any]):
     trial, settings = config["trial"], config.get("settings", {})
-    return cast_ppo_config(trial["n_predators"], trial["variant"], trial["method"],
-                           trial["sign"], trial["seed"], env_config=settings.get("env_config"),
-                           ppo=settings.get("ppo"), redistribution=settings.get("redistribution"),
-                           **settings.get("rllib", {}))
+    return build_config(trial["n_predators"], trial["variant"], trial["method"], trial["sign"],
+                        trial["seed"], env_config=settings.get("env_config"),
+                        ppo=settings.get("ppo"), redistribution=settings.get("redistribution"),
+                        baselines=settings.get("baselines"), **settings.get("rllib", {}))
 
 
 class CASTTrainable(tune.Trainable):
@@ -34,8 +34,8 @@ class CASTTrainable(tune.Trainable):
         result.pop("iteration", None)
         result["env_steps"] = result.pop("env_steps") or 0
         result["node_id"] = ray.get_runtime_context().get_node_id()
-        connector = self.algo.learner_group._learner.reward_redistribution
-        decomposer = connector.decomposer
+        connector = getattr(self.algo.learner_group._learner, "reward_redistribution", None)
+        decomposer = getattr(connector, "decomposer", None)
         if decomposer is not None and hasattr(decomposer, "causal_mask"):
             result["artifacts/causal_mask"] = {
                 "soft": decomposer.causal_mask(hard=False).tolist(),

@@ -1,0 +1,31 @@
+"""Baselines benchmark: final evaluation return of CAST, STAS, QMIX, COMA, SQDDPG, GT and the
+raw episodic reward on N=3 linear and nonlinear Predator-Prey, 3 seeds, at the fixed budget of
+``tune_configs/baselines.yaml`` (60k env steps per trial; ~1 h on 2 CPUs, 2 trials at a time).
+
+    python benchmarks/baselines.py [--iterations 30] [--workdir /tmp/cast_baselines]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from sweep_table import run_and_tabulate
+
+from cast_rllib.tune import load_sweep
+
+CONFIG = Path(__file__).resolve().parents[1] / "tune_configs" / "baselines.yaml"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--iterations", type=int, default=None, help="override the YAML's")
+    ap.add_argument("--workdir", default="/tmp/cast_baselines")
+    args = ap.parse_args()
+    overrides = {"iterations": args.iterations} if args.iterations else {}
+    sweep = load_sweep(CONFIG, overrides)
+    run_and_tabulate(sweep, Path(args.workdir), sweep.grid["method"], sweep.grid["variant"])
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,86 @@
+"""What every algorithm of the harness shares: env, sampling, one shared module, evaluation,
+metrics and seeding (so PPO+CAST and the baselines are compared like for like)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
+from ray.tune.registry import ENV_CREATOR, _global_registry
+
+from cast_rllib.algorithms.env_runner import CountingMultiAgentEnvRunner
+from cast_rllib.algorithms.metrics import CASTMetricsCallback
+from cast_rllib.envs import ENV_NAME, register
+
+SHARED_MODULE = "shared"
+
+
+@dataclass
+class HarnessSettings:
+    """Sampling and evaluation settings (paper App. I.4 / Table A3 where given)."""
+
+    num_env_runners: int = 0  # 0: sample in the trainer process (fits 2 CPUs, notes §7-8)
+    # Batched inference, the main throughput lever: 80 x 25-step episodes = one 2000-step
+    # iteration per sample() call (benchmarks/README.md).
+    num_envs_per_env_runner: int = 80
+    evaluation_interval: int = 1  # I.4: "validation is performed per training epoch"
+    evaluation_episodes: int = 30  # Table A3: evaluation episodes
+    evaluation_explore: bool = False  # greedy evaluation policy
+
+
+def resolve_env(n_predators: int, variant: str, seed: int, env: str | None,
+                env_config: dict[str, Any] | None,
+                defaults: dict[str, Any] | None = None) -> tuple[str, dict[str, Any]]:
+    """``(env name, env_config)``: Predator-Prey with ``n_predators``/``variant`` (episodic
+    reward, plus ``defaults``) unless another registered ``env`` is given; the seed always."""
+    if env is None:
+        register()
+        env = ENV_NAME
+        env_config = {"n_predators": n_predators, "variant": variant, "reward_mode": "episodic",
+                      **(defaults or {}), **(env_config or {})}
+    return env, {**(env_config or {}), "seed": seed}
+
+
+def env_agent_count(env: str, env_config: dict[str, Any]) -> int:
+    """Number of agents of a registered multi-agent env (builds one instance)."""
+    if not _global_registry.contains(ENV_CREATOR, env):
+        raise ValueError(f"env {env!r} is not registered (ray.tune.registry.register_env)")
+    instance = _global_registry.get(ENV_CREATOR, env)(env_config)
+    try:
+        return len(instance.possible_agents)
+    finally:
+        if hasattr(instance, "close"):
+            instance.close()
+
+
+def apply_harness(config: AlgorithmConfig, env: str, env_config: dict[str, Any], seed: int,
+                  settings: HarnessSettings, train_batch_size: int) -> AlgorithmConfig:
+    """Env, complete-episode sampling, one shared module, greedy evaluation, metrics, seed."""
+    return (
+        config.environment(env, env_config=env_config, disable_env_checking=True)
+        .env_runners(env_runner_cls=CountingMultiAgentEnvRunner,
+                     num_env_runners=settings.num_env_runners,
+                     num_envs_per_env_runner=settings.num_envs_per_env_runner,
+                     batch_mode="complete_episodes")
+        .multi_agent(policies={SHARED_MODULE},
+                     policy_mapping_fn=lambda agent_id, episode, **kw: SHARED_MODULE)
+        .training(train_batch_size_per_learner=train_batch_size)
+        .learners(num_learners=0)
+        .evaluation(evaluation_interval=settings.evaluation_interval or None,
+                    evaluation_duration=settings.evaluation_episodes,
+                    evaluation_duration_unit="episodes",
+                    evaluation_config={"explore": settings.evaluation_explore})
+        .callbacks(CASTMetricsCallback)
+        .debugging(seed=seed)
+    )
+
+
+def apply_overrides(config: AlgorithmConfig, overrides: dict[str, Any]) -> AlgorithmConfig:
+    """Top-level ``AlgorithmConfig`` attributes (unknown keys raise ``ValueError``)."""
+    if overrides:
+        unknown = sorted(k for k in overrides if not hasattr(config, k))
+        if unknown:
+            raise ValueError(f"unknown AlgorithmConfig override(s) {unknown}")
+        config.update_from_dict(overrides)
+    return config
