@@ -150,7 +150,8 @@ def test_coma_critic_sees_others_actions_not_its_own() -> None:
         for _ in range(2):
             result = algo.train()
         learner = result["learners"]["shared"]
-        assert math.isfinite(learner["coma_critic_loss"]) and math.isfinite(learner["coma_actor_loss"])
+        assert math.isfinite(learner["coma_critic_loss"])
+        assert math.isfinite(learner["coma_actor_loss"])
         assert math.isfinite(result["eval/episode_return_mean"])
     finally:
         algo.stop()

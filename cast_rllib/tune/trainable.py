@@ -1,8 +1,9 @@
-"""``CASTTrainable``: one sweep trial = one algorithm of ``build_config`` (PPO + method, or a baseline), as a Tune Trainable.
+"""``CASTTrainable``: one sweep trial = one ``build_config`` algorithm (PPO + a method, or a
+baseline), as a Tune Trainable.
 
 Trial config: ``{"trial": {method, n_predators, variant, seed, sign}, "settings": {ppo,
-redistribution, baselines, rllib, env_config, iterations}}``. Each ``step`` is one ``Algorithm.train()``
-and reports the flat metric keys, ``env_steps``, the node id (for multi-node runs) and, for
+redistribution, baselines, rllib, env_config, iterations}}``. Each ``step`` is one
+``Algorithm.train()`` and reports the flat metric keys, ``env_steps``, the node id (for multi-node runs) and, for
 learned decomposers, the causal mask as the ``artifacts/causal_mask`` artifact.
 """
 

@@ -161,8 +161,25 @@ class TeamModule(TorchRLModule):
         """Hard copy (``tau == 1``) or Polyak averaging of every target network."""
         with torch.no_grad():
             for name in self.target_names():
-                for p_t, p in zip(self.targets[name].parameters(), getattr(self, name).parameters()):
+                online = getattr(self, name).parameters()
+                for p_t, p in zip(self.targets[name].parameters(), online):
                     p_t.mul_(1.0 - tau).add_(p, alpha=tau)
+
+
+class ActorCriticMixin:
+    """``actor`` + ``critic`` networks with their own learning rates; the actor's logits
+    give a sampled action when exploring and the argmax otherwise. Mixed into a module."""
+
+    def optimizer_groups(self):
+        s = self.settings
+        return {"actor": (list(self.actor.parameters()), s.actor_lr),
+                "critic": (list(self.critic.parameters()), s.critic_lr)}
+
+    def act(self, obs: torch.Tensor, explore: bool, t: int, hidden=None):
+        logits, hidden = self.agent_step(self.actor, obs, hidden)
+        if explore:
+            return torch.distributions.Categorical(logits=logits).sample(), hidden
+        return logits.argmax(dim=-1), hidden
 
 
 class TeamTorchLearner(TorchLearner):
@@ -224,9 +241,10 @@ class TeamAlgorithmConfig(AlgorithmConfig):
     settings_class: ClassVar[type[TeamSettings]] = TeamSettings
     module_class: ClassVar[type[TeamModule]] = TeamModule
     learner_class: ClassVar[type[TeamTorchLearner]] = TeamTorchLearner
+    algorithm_class: ClassVar[type | None] = None  # set by the TeamAlgorithm subclass
 
     def __init__(self, algo_class=None) -> None:
-        super().__init__(algo_class=algo_class)
+        super().__init__(algo_class=algo_class or type(self).algorithm_class)
         self.team_settings = self.settings_class()
         self.grad_clip = None  # TeamTorchLearner clips with team_settings.grad_clip
 
@@ -245,7 +263,21 @@ class TeamAlgorithmConfig(AlgorithmConfig):
 
 
 class TeamAlgorithm(Algorithm):
-    """Sample complete episodes -> team batch -> learner updates -> sync weights."""
+    """Sample complete episodes -> team batch -> learner updates -> sync weights.
+
+    A subclass names its ``config_class``; that config then builds this algorithm.
+    """
+
+    config_class: ClassVar[type[TeamAlgorithmConfig]] = TeamAlgorithmConfig
+
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        if "config_class" in cls.__dict__:
+            cls.config_class.algorithm_class = cls
+
+    @classmethod
+    def get_default_config(cls) -> TeamAlgorithmConfig:
+        return cls.config_class()
 
     def setup(self, config) -> None:
         super().setup(config)
@@ -274,7 +306,8 @@ class TeamAlgorithm(Algorithm):
 
     def training_step(self) -> None:
         episodes, runner_results = synchronous_parallel_sample(
-            worker_set=self.env_runner_group, max_env_steps=self.config.train_batch_size_per_learner,
+            worker_set=self.env_runner_group,
+            max_env_steps=self.config.train_batch_size_per_learner,
             concat=True, _uses_new_env_runners=True, _return_metrics=True)
         self.metrics.aggregate(runner_results, key=ENV_RUNNER_RESULTS)
         fresh = team_batch_from_episodes(episodes)

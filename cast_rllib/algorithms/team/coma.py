@@ -19,9 +19,9 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from cast_rllib.algorithms.team.base import (TeamAlgorithm, TeamAlgorithmConfig, TeamModule,
-                                             TeamSettings, TeamTorchLearner, masked_mean, mlp,
-                                             one_hot_actions, team_state)
+from cast_rllib.algorithms.team.base import (ActorCriticMixin, TeamAlgorithm, TeamAlgorithmConfig,
+                                             TeamModule, TeamSettings, TeamTorchLearner,
+                                             masked_mean, mlp, one_hot_actions, team_state)
 from cast_rllib.algorithms.team.recurrent import RecurrentAgentMixin
 
 
@@ -77,7 +77,7 @@ def td_lambda_targets(reward: torch.Tensor, next_values: torch.Tensor, mask: tor
     return out
 
 
-class COMAModule(RecurrentAgentMixin, TeamModule):
+class COMAModule(ActorCriticMixin, RecurrentAgentMixin, TeamModule):
     settings_class = COMASettings
 
     def setup_networks(self) -> None:
@@ -88,17 +88,6 @@ class COMAModule(RecurrentAgentMixin, TeamModule):
 
     def target_names(self) -> tuple[str, ...]:
         return ("critic",)
-
-    def optimizer_groups(self):
-        s = self.settings
-        return {"actor": (list(self.actor.parameters()), s.actor_lr),
-                "critic": (list(self.critic.parameters()), s.critic_lr)}
-
-    def act(self, obs: torch.Tensor, explore: bool, t: int, hidden=None):
-        logits, hidden = self.agent_step(self.actor, obs, hidden)
-        if explore:
-            return torch.distributions.Categorical(logits=logits).sample(), hidden
-        return logits.argmax(dim=-1), hidden
 
     def critic_inputs(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """``[B, T, N, S + N*A + N]``: state, the *others'* one-hot actions (own zeroed), id."""
@@ -136,11 +125,6 @@ class COMAConfig(TeamAlgorithmConfig):
     module_class = COMAModule
     learner_class = COMALearner
 
-    def __init__(self, algo_class=None) -> None:
-        super().__init__(algo_class=algo_class or COMA)
-
 
 class COMA(TeamAlgorithm):
-    @classmethod
-    def get_default_config(cls) -> COMAConfig:
-        return COMAConfig()
+    config_class = COMAConfig

@@ -130,11 +130,6 @@ class QMIXConfig(TeamAlgorithmConfig):
     module_class = QMIXModule
     learner_class = QMIXLearner
 
-    def __init__(self, algo_class=None) -> None:
-        super().__init__(algo_class=algo_class or QMIX)
-
 
 class QMIX(TeamAlgorithm):
-    @classmethod
-    def get_default_config(cls) -> QMIXConfig:
-        return QMIXConfig()
+    config_class = QMIXConfig

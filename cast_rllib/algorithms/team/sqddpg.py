@@ -24,9 +24,9 @@ import torch
 from torch import nn
 from torch.func import functional_call
 
-from cast_rllib.algorithms.team.base import (TeamAlgorithm, TeamAlgorithmConfig, TeamModule,
-                                             TeamSettings, TeamTorchLearner, masked_mean, mlp,
-                                             one_hot_actions, team_state)
+from cast_rllib.algorithms.team.base import (ActorCriticMixin, TeamAlgorithm, TeamAlgorithmConfig,
+                                             TeamModule, TeamSettings, TeamTorchLearner,
+                                             masked_mean, mlp, one_hot_actions, team_state)
 from cast_rllib.algorithms.team.qmix import last_step_done
 from cast_rllib.algorithms.team.recurrent import RecurrentAgentMixin
 from cast_rllib.decomposition.stas import coalition_masks
@@ -71,7 +71,7 @@ def shapley_values(marginal: Callable[[torch.Tensor], torch.Tensor],
     return marginal(masks).mean(dim=-2)
 
 
-class SQDDPGModule(RecurrentAgentMixin, TeamModule):
+class SQDDPGModule(ActorCriticMixin, RecurrentAgentMixin, TeamModule):
     settings_class = SQDDPGSettings
 
     def setup_networks(self) -> None:
@@ -81,17 +81,6 @@ class SQDDPGModule(RecurrentAgentMixin, TeamModule):
 
     def target_names(self) -> tuple[str, ...]:
         return ("actor", "critic")
-
-    def optimizer_groups(self):
-        s = self.settings
-        return {"actor": (list(self.actor.parameters()), s.actor_lr),
-                "critic": (list(self.critic.parameters()), s.critic_lr)}
-
-    def act(self, obs: torch.Tensor, explore: bool, t: int, hidden=None):
-        logits, hidden = self.agent_step(self.actor, obs, hidden)
-        if explore:  # a Gumbel-softmax sample, hardened: a draw from softmax(logits)
-            return torch.distributions.Categorical(logits=logits).sample(), hidden
-        return logits.argmax(dim=-1), hidden
 
     def shapley_q(self, critic: Callable, obs: torch.Tensor, joint: torch.Tensor,
                   masks: torch.Tensor) -> torch.Tensor:
@@ -142,11 +131,6 @@ class SQDDPGConfig(TeamAlgorithmConfig):
     module_class = SQDDPGModule
     learner_class = SQDDPGLearner
 
-    def __init__(self, algo_class=None) -> None:
-        super().__init__(algo_class=algo_class or SQDDPG)
-
 
 class SQDDPG(TeamAlgorithm):
-    @classmethod
-    def get_default_config(cls) -> SQDDPGConfig:
-        return SQDDPGConfig()
+    config_class = SQDDPGConfig
