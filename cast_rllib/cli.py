@@ -66,6 +66,17 @@ def _sweep(args: argparse.Namespace) -> int:
     return 1 if summary["errors"] else 0
 
 
+def _submit(args: argparse.Namespace) -> int:
+    from cast_rllib.tune.submit import SubmitArgs, submit_sweep
+
+    result = submit_sweep(SubmitArgs(
+        config=args.config, address=args.address, mlflow_uri=args.mlflow_uri,
+        storage=args.storage, override=json.loads(args.override) if args.override else None,
+        resume=args.resume, wait=not args.no_wait))
+    print(json.dumps(result))
+    return 0 if result["status"] in ("SUCCEEDED", "PENDING", "RUNNING") else 1
+
+
 def _report(args: argparse.Namespace) -> int:
     from cast_rllib.report import build_report
 
@@ -79,7 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     parser = argparse.ArgumentParser(prog="cast-rllib", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    tr = sub.add_parser("train", help="train the predators with a method (PPO + reward decomposition, or a baseline)")
+    tr = sub.add_parser("train", help="train the predators with a method (PPO + reward "
+                        "decomposition, or a baseline)")
     tr.add_argument("--n-predators", type=int, default=3)
     tr.add_argument("--variant", choices=["linear", "nonlinear"], default="nonlinear")
     tr.add_argument("--method", choices=experiment_methods(), default="cast")
@@ -101,6 +113,18 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--resume", action="store_true", help="finish an interrupted sweep")
     sw.add_argument("--override", default=None, help="JSON merged over the YAML's top level")
     sw.set_defaults(func=_sweep)
+    sm = sub.add_parser("submit", help="run a sweep YAML on a Ray cluster as a Ray Job")
+    sm.add_argument("config", help="e.g. tune_configs/smoke.yaml")
+    sm.add_argument("--address", required=True,
+                    help="the cluster's dashboard / Jobs API, e.g. http://127.0.0.1:8265")
+    sm.add_argument("--mlflow-uri", default=None,
+                    help="tracking server every node reaches (default: $MLFLOW_TRACKING_URI)")
+    sm.add_argument("--storage", default="cast_runs",
+                    help="Tune storage shared by all nodes (made absolute here)")
+    sm.add_argument("--resume", action="store_true", help="finish an interrupted sweep")
+    sm.add_argument("--override", default=None, help="JSON merged over the YAML's top level")
+    sm.add_argument("--no-wait", action="store_true", help="submit and return the job id")
+    sm.set_defaults(func=_submit)
     rp = sub.add_parser("report", help="figures and tables of an experiment from MLflow")
     rp.add_argument("--experiment", required=True)
     rp.add_argument("--out", required=True)

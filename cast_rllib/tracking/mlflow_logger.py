@@ -43,10 +43,11 @@ class MLflowTrialLogger(LoggerCallback):
         self._client = None
         self._experiment_id: str | None = None
         self._runs: dict[str, str] = {}
+        self._nodes: dict[str, list[str]] = {}  # run id -> node ids seen (tag "node_ids")
 
     def __getstate__(self) -> dict[str, Any]:  # Tune pickles callbacks with the run config
         state = dict(self.__dict__)
-        state["_client"], state["_runs"] = None, {}
+        state["_client"], state["_runs"], state["_nodes"] = None, {}, {}
         return state
 
     # ------------------------------------------------------------------ setup
@@ -109,6 +110,10 @@ class MLflowTrialLogger(LoggerCallback):
                     metrics.append(Metric(key, float(value), now, step))
         if metrics:
             self.client.log_batch(run_id, metrics=metrics)
+        node = result.get("node_id")
+        if node and node not in self._nodes.setdefault(run_id, []):
+            self._nodes[run_id].append(node)  # every node the trial ran on, in order
+            self.client.set_tag(run_id, "node_ids", ",".join(self._nodes[run_id]))
 
     def log_trial_end(self, trial: Trial, failed: bool = False) -> None:
         run_id = self.run_id_for(trial)

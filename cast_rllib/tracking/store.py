@@ -38,12 +38,25 @@ class TrackingStore:
             path = Path(self.uri[len("sqlite:///"):])
             if not path.exists():
                 raise ValueError(f"MLflow store {self.uri!r} does not exist (no file {path})")
+        if self.uri.startswith(("http://", "https://")):
+            _check_server(self.uri)
         from mlflow.tracking import MlflowClient
 
         try:
             MlflowClient(self.uri).search_experiments(max_results=1)
         except Exception as err:  # noqa: BLE001 - report any backend failure with the URI
             raise ValueError(f"MLflow store {self.uri!r} is not reachable: {err}") from None
+
+
+def _check_server(uri: str, timeout: float = 5.0) -> None:
+    """A quick ``/health`` probe (MLflow's own client retries for minutes before failing)."""
+    import urllib.error
+    import urllib.request
+
+    try:
+        urllib.request.urlopen(uri.rstrip("/") + "/health", timeout=timeout).read()
+    except (urllib.error.URLError, OSError) as err:
+        raise ValueError(f"MLflow tracking server {uri!r} is not reachable: {err}") from None
 
 
 def git_commit(cwd: str | Path | None = None) -> str:

@@ -65,5 +65,7 @@ def run_sweep(sweep: SweepConfig, *, storage_path: str | Path = "cast_runs",
         )
     results = tuner.fit()
     errors = [str(r.error) for r in results if r.error]
+    nodes = sorted({str(r.metrics.get("node_id")) for r in results
+                    if r.metrics and r.metrics.get("node_id")})
     return {"experiment": sweep.name, "trials": len(results), "errors": errors,
-            "mlflow_uri": store.uri, "storage": str(experiment_dir)}
+            "mlflow_uri": store.uri, "storage": str(experiment_dir), "node_ids": nodes}
