@@ -1,8 +1,8 @@
 """Baselines benchmark: final evaluation return of CAST, STAS, QMIX, COMA, SQDDPG, GT and the
 raw episodic reward on N=3 linear and nonlinear Predator-Prey, 3 seeds, at the fixed budget of
-``tune_configs/baselines.yaml`` (60k env steps per trial; ~1 h on 2 CPUs, 2 trials at a time).
+``tune_configs/baselines.yaml`` (40k env steps per trial; ~1 h on 2 CPUs, 2 trials at a time).
 
-    python benchmarks/baselines.py [--iterations 30] [--workdir /tmp/cast_baselines]
+    python benchmarks/baselines.py [--iterations 20] [--workdir /tmp/cast_baselines]
 """
 
 from __future__ import annotations
@@ -21,8 +21,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--iterations", type=int, default=None, help="override the YAML's")
     ap.add_argument("--workdir", default="/tmp/cast_baselines")
+    ap.add_argument("--cpus-per-trial", type=float, default=None,
+                    help="2 runs one trial at a time on 2 CPUs (when a core is busy)")
     args = ap.parse_args()
     overrides = {"iterations": args.iterations} if args.iterations else {}
+    if args.cpus_per_trial:
+        overrides["cpus_per_trial"] = args.cpus_per_trial
     sweep = load_sweep(CONFIG, overrides)
     run_and_tabulate(sweep, Path(args.workdir), sweep.grid["method"], sweep.grid["variant"])
 

@@ -97,3 +97,20 @@ def test_local_sh_is_valid_bash_and_refuses_unknown_commands() -> None:
     out = subprocess.run(["bash", str(CLUSTER / "local.sh"), "explode"], capture_output=True,
                          text=True)
     assert out.returncode == 2 and "usage" in out.stderr
+
+
+def test_submit_refuses_a_store_the_nodes_cannot_share(monkeypatch) -> None:
+    from cast_rllib.tune.submit import SubmitArgs, submit_sweep
+
+    smoke = str(CLUSTER.parent / "tune_configs" / "smoke.yaml")
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    with pytest.raises(ValueError, match="needs an MLflow tracking server"):
+        submit_sweep(SubmitArgs(config=smoke, address="http://127.0.0.1:1"))
+    with pytest.raises(ValueError, match="needs an MLflow tracking server"):
+        submit_sweep(SubmitArgs(config=smoke, address="http://127.0.0.1:1",
+                                mlflow_uri="sqlite:////tmp/x.db"))
+    with pytest.raises(ValueError, match="not reachable"):
+        submit_sweep(SubmitArgs(config=smoke, address="http://127.0.0.1:1",
+                                mlflow_uri="http://127.0.0.1:1"))
+    with pytest.raises(ValueError, match="no such sweep config"):
+        submit_sweep(SubmitArgs(config="nope.yaml", address="http://127.0.0.1:1"))

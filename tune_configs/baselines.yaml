@@ -1,6 +1,6 @@
 # Baselines comparison (benchmarks/baselines.py): CAST, STAS, QMIX, COMA, SQDDPG, GT and the
 # raw episodic reward on N=3 linear and nonlinear, 3 seeds, at a fixed budget that fits one
-# 2-CPU machine (30 iterations x 2000 env steps = 60k env steps per trial, ~1 h in all).
+# 2-CPU machine (20 iterations x 2000 env steps = 40k env steps per trial, ~1 h in all).
 # The paper's budget is 2M env steps per run: raise `iterations` (1000) on a cluster.
 name: baselines
 grid:
@@ -9,7 +9,7 @@ grid:
   variant: [linear, nonlinear]
   seed: [0, 1, 2]
   sign: [1]
-iterations: 30
+iterations: 20
 checkpoint_every: 10
 ppo:                       # the sampling/evaluation keys apply to the baselines too
   evaluation_interval: 5
