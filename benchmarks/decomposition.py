@@ -54,6 +54,13 @@ def evaluate(model: CASTModel, test: TrajectoryBatch, truth) -> tuple[float, flo
     return cast, cast_l, auroc
 
 
+def per_agent(model: CASTModel, test: TrajectoryBatch, truth) -> str:
+    """Signed per-agent Spearman of CAST's latent: mixed signs reveal an inconsistent latent
+    orientation across agents (which the pooled figure cannot tell from no signal)."""
+    rho = spearman(model.individual_rewards(test), truth.individual, test.mask, per_agent=True)
+    return "/".join(f"{v:+.2f}" for v in rho)
+
+
 def fit_and_evaluate(train, test, truth, trans_steps: int, inv_steps: int, chunks: int = 4,
                      use_next_obs: bool = False, seed: int = 0, batch_size: int = 128):
     model = CASTModel(CASTConfig(obs_dim=train.obs_dim, n_actions=5, n_agents=train.n_agents,
@@ -61,7 +68,8 @@ def fit_and_evaluate(train, test, truth, trans_steps: int, inv_steps: int, chunk
     start = time.perf_counter()
     for _ in range(chunks):
         model.fit(train, trans_steps=trans_steps // chunks, inv_steps=inv_steps // chunks)
-    return (*evaluate(model, test, truth), time.perf_counter() - start)
+    seconds = time.perf_counter() - start
+    return (*evaluate(model, test, truth), per_agent(model, test, truth), seconds)
 
 
 def stas_vs_cast(train, test, truth, updates: int, batch_size: int = 128) -> tuple:
@@ -117,7 +125,8 @@ def main() -> None:
     if "3" in args.sections or "4" in args.sections:
         print("\n## 3. Random-policy Predator-Prey episodes (held-out 500 episodes, batch 128)\n")
         print("| N | variant | train episodes | updates trans/inv | next obs | CAST | CAST-L "
-              "| mask AUROC | fit s |\n|---|---|---|---|---|---|---|---|---|")
+              "| mask AUROC | CAST per agent (signed) | fit s |\n"
+              "|---|---|---|---|---|---|---|---|---|---|")
         # N=3 is the calibration note's full budget (14k episodes, 8k Phi_trans / 3k Phi_inv
         # updates); N=6/15 are scaled down to what one core fits in about 15 minutes.
         plan = {3: (14000, 8000, 3000), 6: (5000, 2000, 1000), 15: (2000, 1000, 500)}
@@ -132,18 +141,21 @@ def main() -> None:
                 for next_obs in ((False, True) if n == 3 else (True,)):
                     if "3" not in args.sections:
                         continue
-                    cast, cast_l, auroc, secs = fit_and_evaluate(
+                    cast, cast_l, auroc, agents, secs = fit_and_evaluate(
                         train, test, truth, trans, inv, use_next_obs=next_obs)
                     print(f"| {n} | {variant} | {episodes} | {trans}/{inv} | {next_obs} "
-                          f"| {cast:.3f} | {cast_l:.3f} | {auroc:.3f} | {secs:.0f} |", flush=True)
+                          f"| {cast:.3f} | {cast_l:.3f} | {auroc:.3f} | {agents} | {secs:.0f} |",
+                          flush=True)
                 if n == 3 and variant == "nonlinear" and "4" in args.sections:
                     print("\n## 4. N=3 nonlinear, next obs: Spearman vs training episodes\n")
-                    print("| episodes | CAST | CAST-L | mask AUROC |\n|---|---|---|---|")
+                    print("| episodes | CAST | CAST-L | mask AUROC | CAST per agent |\n"
+                          "|---|---|---|---|---|")
                     for k in (3000, 7000):
                         k = int(k * s)
-                        cast, cast_l, auroc, _ = fit_and_evaluate(
+                        cast, cast_l, auroc, agents, _ = fit_and_evaluate(
                             train.select(np.arange(k)), test, truth, trans, inv, use_next_obs=True)
-                        print(f"| {k} | {cast:.3f} | {cast_l:.3f} | {auroc:.3f} |", flush=True)
+                        print(f"| {k} | {cast:.3f} | {cast_l:.3f} | {auroc:.3f} | {agents} |",
+                              flush=True)
                     print()
 
     if "5" in args.sections:
