@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from sweep_table import run_and_tabulate
+from sweep_table import run_and_tabulate, tabulate
 
 from cast_rllib.tune import load_sweep
 
@@ -21,13 +21,26 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--iterations", type=int, default=None, help="override the YAML's")
     ap.add_argument("--workdir", default="/tmp/cast_baselines")
+    ap.add_argument("--methods", default=None, help="comma-separated subset of the YAML's")
+    ap.add_argument("--name", default=None, help="experiment name (default: the YAML's)")
+    ap.add_argument("--table-only", default=None, metavar="EXPERIMENTS",
+                    help="comma-separated experiments in --workdir: print their joint table")
     ap.add_argument("--cpus-per-trial", type=float, default=None,
                     help="2 runs one trial at a time on 2 CPUs (when a core is busy)")
     args = ap.parse_args()
     overrides = {"iterations": args.iterations} if args.iterations else {}
     if args.cpus_per_trial:
         overrides["cpus_per_trial"] = args.cpus_per_trial
+    if args.name:
+        overrides["name"] = args.name
+    if args.methods:
+        overrides["grid"] = {"method": args.methods.split(",")}
     sweep = load_sweep(CONFIG, overrides)
+    if args.table_only:
+        full = load_sweep(CONFIG)
+        tabulate(args.table_only.split(","), Path(args.workdir), full.grid["method"],
+                 full.grid["variant"], sweep.iterations)
+        return
     run_and_tabulate(sweep, Path(args.workdir), sweep.grid["method"], sweep.grid["variant"])
 
 

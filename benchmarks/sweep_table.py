@@ -12,13 +12,20 @@ from cast_rllib.tune import run_sweep
 
 
 def run_and_tabulate(sweep, workdir: Path, methods: list[str], variants: list[str]) -> None:
-    """Run ``sweep`` (2 trials at a time, MLflow store under ``workdir``) and print, per
-    variant and method, the final evaluation return (mean of the last 3 evaluations) and the
-    final live Spearman (mean of the last 3 iterations), mean +/- std over seeds."""
+    """Run ``sweep`` (MLflow store under ``workdir``), then :func:`tabulate` it."""
     run_sweep(sweep, storage_path=workdir / "cast_runs", workdir=workdir, verbose=0)
-    runs = load_runs(sweep.name, workdir=workdir)
+    tabulate([sweep.name], workdir, methods, variants, sweep.iterations)
+
+
+def tabulate(experiments: list[str], workdir: Path, methods: list[str], variants: list[str],
+             iterations: int) -> None:
+    """Per variant and method, over the FINISHED runs of ``experiments``: the final evaluation
+    return (mean of the last 3 evaluations) and the final live Spearman (mean of the last 3
+    iterations), mean +/- std over seeds."""
+    runs = [r for name in experiments for r in load_runs(name, workdir=workdir)
+            if r.status == "FINISHED"]
     seeds = sorted({r.seed for r in runs})
-    print(f"\n{sweep.iterations} iterations x 2000 env steps, seeds {seeds}\n")
+    print(f"\n{iterations} iterations x 2000 env steps, seeds {seeds}\n")
     print("| variant | method | final eval return Q | final Spearman (individual) | runs |")
     print("|---|---|---|---|---|")
     for variant in variants:
