@@ -22,6 +22,7 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=None, help="override the YAML's")
     ap.add_argument("--workdir", default="/tmp/cast_baselines")
     ap.add_argument("--methods", default=None, help="comma-separated subset of the YAML's")
+    ap.add_argument("--variants", default=None, help="comma-separated subset of the YAML's")
     ap.add_argument("--name", default=None, help="experiment name (default: the YAML's)")
     ap.add_argument("--table-only", default=None, metavar="EXPERIMENTS",
                     help="comma-separated experiments in --workdir: print their joint table")
@@ -33,8 +34,13 @@ def main() -> None:
         overrides["cpus_per_trial"] = args.cpus_per_trial
     if args.name:
         overrides["name"] = args.name
+    grid = {}
     if args.methods:
-        overrides["grid"] = {"method": args.methods.split(",")}
+        grid["method"] = args.methods.split(",")
+    if args.variants:
+        grid["variant"] = args.variants.split(",")
+    if grid:
+        overrides["grid"] = grid
     sweep = load_sweep(CONFIG, overrides)
     if args.table_only:
         full = load_sweep(CONFIG)
