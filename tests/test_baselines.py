@@ -28,6 +28,16 @@ def _module(algo):
     return algo.learner_group._learner.module["shared"]
 
 
+def _train_two(algo, *loss_keys: str) -> dict:
+    """Two iterations; the named learner losses and the eval return must be finite."""
+    for _ in range(2):
+        result = algo.train()
+    for key in loss_keys:
+        assert math.isfinite(result["learners"]["shared"][key]), key
+    assert math.isfinite(result["eval/episode_return_mean"])
+    return result
+
+
 def _tiny(method: str, **settings):
     return team_config(method, 3, "nonlinear", seed=0, harness=TINY, settings=settings,
                        train_batch_size=100)
@@ -107,9 +117,7 @@ def test_qmix_gru_agent_trains() -> None:
     algo = _tiny("qmix", rnn=True, **SMALL_REPLAY).build_algo()
     try:
         assert _module(algo).is_stateful()
-        for _ in range(2):
-            result = algo.train()
-        assert math.isfinite(result["learners"]["shared"]["qmix_td_loss"])
+        _train_two(algo, "qmix_td_loss")
     finally:
         algo.stop()
 
@@ -147,12 +155,7 @@ def test_coma_critic_sees_others_actions_not_its_own() -> None:
             assert actions[i, i].abs().sum() == 0  # own action zeroed
             for j in set(range(3)) - {i}:
                 assert actions[i, j].argmax() == j and actions[i, j].sum() == 1
-        for _ in range(2):
-            result = algo.train()
-        learner = result["learners"]["shared"]
-        assert math.isfinite(learner["coma_critic_loss"])
-        assert math.isfinite(learner["coma_actor_loss"])
-        assert math.isfinite(result["eval/episode_return_mean"])
+        _train_two(algo, "coma_critic_loss", "coma_actor_loss")
     finally:
         algo.stop()
 
@@ -213,12 +216,7 @@ def test_sqddpg_critic_path_recovers_exact_shapley_values() -> None:
 def test_sqddpg_trains_on_predator_prey() -> None:
     algo = _tiny("sqddpg", **SMALL_REPLAY).build_algo()
     try:
-        for _ in range(2):
-            result = algo.train()
-        learner = result["learners"]["shared"]
-        assert math.isfinite(learner["sqddpg_critic_loss"])
-        assert math.isfinite(learner["sqddpg_actor_loss"])
-        assert math.isfinite(result["eval/episode_return_mean"])
+        _train_two(algo, "sqddpg_critic_loss", "sqddpg_actor_loss")
     finally:
         algo.stop()
 
