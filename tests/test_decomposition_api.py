@@ -144,12 +144,48 @@ def test_model_rejects_incompatible_batches() -> None:
 
 
 @pytest.mark.parametrize("kw, match", [({"sign": 0}, "sign must be"), ({"n_agents": 0}, "n_agents"),
-                                       ({"val_fraction": 0.7}, "val_fraction")])
+                                       ({"val_fraction": 0.7}, "val_fraction"),
+                                       ({"rt_normalisation": "rank"}, "rt_normalisation")])
 def test_bad_config_raises(kw, match) -> None:
     with pytest.raises(ValueError, match=match):
         CASTConfig(**{"obs_dim": 5, "n_actions": 5, "n_agents": 3, **kw})
     with pytest.raises(ValueError, match="unknown CASTConfig key"):
         CASTConfig.from_dict({"obs_dim": 5, "n_actions": 5, "n_agents": 3, "lr": 1.0})
+
+
+def test_rank_gauss_spreads_a_heavy_tailed_bulk_and_keeps_order() -> None:
+    """Like r_tilde on Predator-Prey: a narrow bulk plus rare +20-sigma outliers."""
+    import torch
+
+    from cast_rllib.decomposition.rank_gauss import RankGauss
+
+    rng = np.random.default_rng(0)
+    values = rng.normal(0.0, 0.05, size=(20000, 2))
+    values[rng.random(values.shape) < 0.004] += 10.0
+    rg = RankGauss(2)
+    rg.fit(values)
+    out = rg(torch.as_tensor(values[None], dtype=torch.float64))[0].numpy()
+    bulk = values < 5.0
+    assert values[bulk].std() / values.std() < 0.1  # standardising squeezes the bulk ...
+    assert out[bulk].std() > 0.9  # ... the rank-Gauss map spreads it over the unit range
+    assert abs(out.mean()) < 0.01 and abs(out.std() - 1.0) < 0.02
+    for col in range(2):
+        order = np.argsort(values[:, col])
+        assert np.all(np.diff(out[order, col]) >= 0)  # monotone
+    assert spearman(out[None], values[None]) > 0.999
+
+
+def test_validation_split_follows_the_episodes_not_their_positions() -> None:
+    """A FIFO buffer turns over between fits: an episode keeps its side of the split."""
+    batch, _ = synthetic_batch(400, horizon=4, n_agents=3, obs_dim=5, seed=3)
+    model = _model()
+    train, val = model._split(batch)
+    assert sorted(np.concatenate([train, val]).tolist()) == list(range(400))
+    assert 20 <= len(val) <= 60  # val_fraction 0.1
+    later = np.arange(150, 400)  # the oldest 150 episodes left the buffer
+    train2, val2 = model._split(batch.select(later))
+    assert set(later[val2]) == set(val) & set(later)
+    assert set(later[train2]) == set(train) & set(later)
 
 
 def test_metrics_on_known_values() -> None:

@@ -10,6 +10,7 @@ with ``b`` the running mean of Q per real agent-step, so predictions map back to
 from __future__ import annotations
 
 import copy
+import hashlib
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -94,10 +95,25 @@ class DecomposerBase:
             return 0.0
         return float(self.q_stats.mean[0] / max(self.steps_stats.mean[0], 1.0))
 
-    def _split(self, n: int) -> tuple[np.ndarray, np.ndarray]:
-        perm = self.rng.permutation(n)
-        n_val = int(n * self.config.val_fraction) if n >= 20 else 0
-        return perm[n_val:], perm[:n_val]
+    def _split(self, batch: TrajectoryBatch) -> tuple[np.ndarray, np.ndarray]:
+        """(train, validation) episode indices, train in random order.
+
+        An episode's side is a function of its content (a hash of its first observations and
+        Q), not of its position: a buffer that grows or turns over between fits keeps every
+        episode on the side it was on, so the held-out score of a later fit never rates a
+        state on episodes that an earlier fit trained on.
+        """
+        n = batch.n_episodes
+        if n < 20 or self.config.val_fraction == 0:
+            return self.rng.permutation(n), np.zeros(0, dtype=np.int64)
+        first = np.ascontiguousarray(batch.obs[:, 0], dtype=np.float32).reshape(n, -1)
+        q = np.ascontiguousarray(batch.episode_return, dtype=np.float32)
+        u = np.array([int.from_bytes(hashlib.blake2b(first[i].tobytes() + q[i].tobytes(),
+                                                     digest_size=8).digest(), "little")
+                      for i in range(n)], dtype=np.uint64) / float(2**64)
+        is_val = u < self.config.val_fraction
+        train = np.flatnonzero(~is_val)
+        return self.rng.permutation(train), np.flatnonzero(is_val)
 
     def _minibatches(self, batch: TrajectoryBatch, idx: np.ndarray, steps: int
                      ) -> Iterator[Inputs]:

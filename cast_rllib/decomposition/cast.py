@@ -16,9 +16,10 @@ of r_t^n from phi_enc is more informative"), identifiable up to a monotone trans
 
 Numerics (ours, see :class:`CASTConfig`): observations are standardised with running
 statistics; ``L_trans`` regresses ``(Q - b * #agent-steps) / std(Q)`` with ``b`` the running
-mean of Q per agent-step (so ``r_tilde = std(Q) * Phi_trans + b``); ``r_tilde`` is standardised per
-agent for the iVAE; a validation split of each fit's batch selects, label-free, the best
-Phi_trans (held-out ``L_trans``) and Phi_inv (held-out negative ELBO) seen during that fit.
+mean of Q per agent-step (so ``r_tilde = std(Q) * Phi_trans + b``); ``r_tilde`` is mapped per
+agent onto N(0, 1) through its empirical quantiles for the iVAE (``rt_normalisation``); a
+validation split of each fit's batch selects, label-free, the best Phi_trans (held-out
+``L_trans``) and Phi_inv (held-out negative ELBO) seen during that fit.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from cast_rllib.decomposition.base import DecomposerBase, Inputs
 from cast_rllib.decomposition.batch import TrajectoryBatch
 from cast_rllib.decomposition.config import CASTConfig
 from cast_rllib.decomposition.networks import CASTNetworks, gaussian_kl, gaussian_nll
+from cast_rllib.decomposition.rank_gauss import RankGauss
 
 
 class CASTModel(DecomposerBase):
@@ -58,6 +60,7 @@ class CASTModel(DecomposerBase):
         self.opt_inv = torch.optim.Adam(self.nets.inv_parameters(), lr=c.lr_inv)
         self.rt_mean = np.zeros(c.n_agents)
         self.rt_std = np.ones(c.n_agents)
+        self.rt_rank_gauss = RankGauss(c.n_agents, c.rt_knots)
         self.orientation = np.ones(c.n_agents)
         self.latent_mean = np.zeros(c.n_agents)
         self.latent_std = np.ones(c.n_agents)
@@ -80,7 +83,7 @@ class CASTModel(DecomposerBase):
         if trans_steps < 0 or inv_steps < 0:
             raise ValueError("trans_steps and inv_steps must be >= 0")
         self._update_statistics(batch)
-        train_idx, val_idx = self._split(batch.n_episodes)
+        train_idx, val_idx = self._split(batch)
         val = self._inputs(batch, val_idx) if val_idx.size else None
         info: dict[str, float] = {}
 
@@ -136,6 +139,7 @@ class CASTModel(DecomposerBase):
             "opt_trans": copy.deepcopy(self.opt_trans.state_dict()),
             "opt_inv": copy.deepcopy(self.opt_inv.state_dict()),
             "rt_mean": self.rt_mean.copy(), "rt_std": self.rt_std.copy(),
+            "rt_rank_gauss": self.rt_rank_gauss.state_dict(),
             "orientation": self.orientation.copy(),
             "latent_mean": self.latent_mean.copy(), "latent_std": self.latent_std.copy(),
             "counters": (self.n_fits, self.trans_updates, self.inv_updates),
@@ -150,6 +154,7 @@ class CASTModel(DecomposerBase):
         self.opt_inv.load_state_dict(state["opt_inv"])
         self.rt_mean = np.array(state["rt_mean"])
         self.rt_std = np.array(state["rt_std"])
+        self.rt_rank_gauss.load_state_dict(state["rt_rank_gauss"])
         self.orientation = np.array(state["orientation"])
         self.latent_mean = np.array(state["latent_mean"])
         self.latent_std = np.array(state["latent_std"])
@@ -275,7 +280,11 @@ class CASTModel(DecomposerBase):
         return self.nets.encoder(ctx, self._standardised_rt(inp))
 
     def _standardised_rt(self, inp: Inputs) -> torch.Tensor:
+        """Phi_trans's r_tilde, normalised per agent (``config.rt_normalisation``): the
+        iVAE's input and reconstruction target."""
         rt = self.nets.transformed(inp.x, inp.a, inp.e)
+        if self.config.rt_normalisation == "rank_gauss":
+            return self.rt_rank_gauss(rt) * inp.m[..., None]
         mean = torch.as_tensor(self.rt_mean, dtype=torch.float32)
         std = torch.as_tensor(self.rt_std, dtype=torch.float32)
         return (rt - mean) / std * inp.m[..., None]
@@ -293,6 +302,7 @@ class CASTModel(DecomposerBase):
         real = rt[inp.m.bool()].numpy()  # [M, N]
         self.rt_mean = real.mean(axis=0).astype(np.float64)
         self.rt_std = np.maximum(real.std(axis=0), 1e-6).astype(np.float64)
+        self.rt_rank_gauss.fit(real)
 
 
 

@@ -51,6 +51,12 @@ class CASTConfig:
     min_logvar: float = -7.0  # clamp of every Gaussian log-variance (stability)
     max_logvar: float = 5.0
     decoder_logvar_init: float = -2.0  # learned log-variance of p(r_tilde | r), per agent
+    # How r_tilde is normalised per agent before the iVAE reconstructs it: "rank_gauss" (a
+    # monotone map through its empirical quantiles onto N(0, 1); see rank_gauss.py: rare
+    # collision rewards otherwise squeeze the informative bulk below the decoder's noise) or
+    # "standardise" (mean 0, std 1).
+    rt_normalisation: str = "rank_gauss"
+    rt_knots: int = 201  # quantile knots of the rank-Gauss map
     obs_norm_eps: float = 1e-4  # floor of the running std used to standardise observations
 
     # --- label-free model selection (ours; the iVAE is non-monotone in training steps) ---
@@ -77,6 +83,9 @@ class CASTConfig:
                 raise ValueError(f"CASTConfig.{name} must be an integer >= 0, got {value!r}")
         if self.sign not in (1, -1):
             raise ValueError(f"CASTConfig.sign must be +1 or -1, got {self.sign!r}")
+        if self.rt_normalisation not in ("rank_gauss", "standardise"):
+            raise ValueError("CASTConfig.rt_normalisation must be 'rank_gauss' or 'standardise', "
+                             f"got {self.rt_normalisation!r}")
         if not 0.0 <= self.val_fraction < 0.5:
             raise ValueError(f"CASTConfig.val_fraction must lie in [0, 0.5), got {self.val_fraction}")
         for name in ("lr_trans", "lr_inv"):
