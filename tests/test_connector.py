@@ -166,16 +166,73 @@ def test_bad_config_raises(kwargs, match) -> None:
         tiny_config(kwargs.pop("method"), **kwargs)
 
 
-def test_async_fit_swaps_in_a_trained_copy() -> None:
-    episodes, module = _episodes(20)
-    piece = RewardRedistribution(config={"method": "cast", "warmup_episodes": 1, "fit_every": 1,
-                                         "trans_steps": 3, "inv_steps": 3, "async_fit": True,
-                                         "decomposer": {"batch_size": 16}})
-    piece(rl_module=module, batch={}, episodes=copy.deepcopy(episodes))
+ASYNC = {"method": "cast", "warmup_episodes": 1, "fit_every": 2, "trans_steps": 3,
+         "inv_steps": 3, "async_fit": True, "decomposer": {"batch_size": 16}}
+
+
+def _rewards(episodes) -> np.ndarray:
+    return np.array([ep.agent_episodes[aid].get_rewards() for ep in episodes
+                     for aid in ep.agent_ids])
+
+
+def _run_calls(piece, module, episodes, calls) -> list[np.ndarray]:
+    """Feed ``piece`` one copy of the (shifted) episodes per call; the rewritten rewards."""
+    out = []
+    for _ in range(calls):
+        eps = copy.deepcopy(episodes)
+        piece(rl_module=module, batch={}, episodes=eps)
+        out.append(_rewards(eps))
+    return out
+
+
+def test_async_fit_swaps_in_at_fixed_iterations() -> None:
+    episodes, module = _episodes(10)
+    piece = RewardRedistribution(config=ASYNC)
+    _run_calls(piece, module, episodes, 1)  # the first fit is synchronous
+    assert piece.n_fits == 1 and piece._pending is None
     first = piece.decomposer
-    state = piece.get_state()  # waits for the in-flight fit and swaps it in
-    assert piece.n_fits == 1 and piece.decomposer is not first
-    assert state["decomposer"]["counters"][1] == 3  # the trained copy's Phi_trans updates
-    piece(rl_module=module, batch={}, episodes=copy.deepcopy(episodes))
-    piece.get_state()
-    assert piece.n_fits == 2
+    _run_calls(piece, module, episodes, 2)  # iteration 3 starts a background fit
+    assert piece._pending is not None and piece._swap_at == 5
+    _run_calls(piece, module, episodes, 1)
+    assert piece.decomposer is first and piece.n_fits == 1  # not before iteration 5
+    _run_calls(piece, module, episodes, 1)
+    assert piece.n_fits == 2 and piece.decomposer is not first
+    assert piece.decomposer.trans_updates == 6  # the trained copy carries on the updates
+    assert piece._swap_at == 7  # ... and the next fit started at once
+
+
+def test_async_fit_is_reproducible_and_resumes_exactly() -> None:
+    episodes, module = _episodes(10)
+    a, b = RewardRedistribution(config=ASYNC), RewardRedistribution(config=ASYNC)
+    ra, rb = _run_calls(a, module, episodes, 7), _run_calls(b, module, episodes, 3)
+    for x, y in zip(ra, rb):
+        np.testing.assert_array_equal(x, y)
+    assert b._pending is not None  # checkpoint while a background fit is in flight
+    resumed = RewardRedistribution(config=ASYNC)
+    resumed.set_state(b.get_state())
+    assert resumed._pending is not None and resumed._swap_at == b._swap_at
+    for x, y in zip(ra[3:], _run_calls(resumed, module, episodes, 4)):
+        np.testing.assert_array_equal(x, y)
+    assert resumed.n_fits == a.n_fits == 3
+    assert not np.array_equal(ra[3], ra[5])  # the swapped-in fit changed the rewards
+
+
+def test_background_fit_equals_an_in_process_fit() -> None:
+    import torch
+
+    from cast_rllib.connectors.background_fit import submit_fit
+    from cast_rllib.decomposition import CASTConfig, CASTModel
+    from cast_rllib.decomposition.synthetic import synthetic_batch
+
+    batch, _ = synthetic_batch(64, horizon=4, n_agents=3, obs_dim=5, seed=0)
+    model = CASTModel(CASTConfig(obs_dim=5, n_actions=5, n_agents=3, batch_size=16))
+    fitted, info, seconds = submit_fit(copy.deepcopy(model), batch, 3, 3).result()
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # the worker's setting (async_fit_threads)
+    try:
+        expected = model.fit(batch, trans_steps=3, inv_steps=3)
+    finally:
+        torch.set_num_threads(threads)
+    assert info == expected and seconds > 0
+    np.testing.assert_array_equal(fitted.redistribute(batch), model.redistribute(batch))
+    assert fitted.trans_updates == model.trans_updates == 3

@@ -61,13 +61,13 @@ def test_deterministic_inference_state_round_trip_and_masking() -> None:
     assert big._eval_masks.shape == (32, 7, 7)  # fixed, seeded permutations beyond N=5
 
 
-def test_stas_trains_two_iterations_through_rllib() -> None:
+def test_stas_trains_three_iterations_through_rllib() -> None:
     algo = tiny_config("stas", redistribution={"warmup_episodes": 8, "fit_every": 1,
                                                 "decomposer": {"steps": 3, "embed_dim": 32,
                                                                "n_layers": 1, "n_heads": 2,
                                                                "batch_size": 16}}).build_algo()
     try:
-        for _ in range(2):
+        for _ in range(3):  # a synchronous first fit, then a background one swapped in at 3
             result = algo.train()
         conn = algo.learner_group._learner.reward_redistribution
         assert conn.n_fits == 2 and conn.decomposer.method == "stas"

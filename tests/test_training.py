@@ -34,7 +34,9 @@ def test_cast_trains_reports_metrics_and_restores_exactly(tmp_path) -> None:
         for key in FLAT_KEYS:
             assert key in result, key
             assert math.isfinite(result[key]), (key, result[key])
-        assert _connector(algo).n_fits == 3
+        # fit_every 1: a synchronous first fit at iteration 1, background fits started at 2
+        # (swapped in at 3) and at 3 (still pending when the checkpoint is taken)
+        assert _connector(algo).n_fits == 2 and _connector(algo)._swap_at == 4
         probe = episodes_to_arrays(algo.env_runner.sample(num_episodes=4, random_actions=True)).batch
         before = _connector(algo).decomposer.redistribute(probe)
         path = algo.save_to_path(str(tmp_path / "ckpt"))
@@ -43,10 +45,10 @@ def test_cast_trains_reports_metrics_and_restores_exactly(tmp_path) -> None:
     restored = Algorithm.from_checkpoint(path)
     try:
         conn = _connector(restored)
-        assert (conn.iteration, conn.n_fits, len(conn.buffer)) == (3, 3, 24)
+        assert (conn.iteration, conn.n_fits, len(conn.buffer), conn._swap_at) == (3, 2, 24, 4)
         np.testing.assert_array_equal(conn.decomposer.redistribute(probe), before)
         result = restored.train()
-        assert conn.iteration == 4 and conn.n_fits == 4
+        assert conn.iteration == 4 and conn.n_fits == 3  # the pending fit was swapped in
         assert math.isfinite(result["decomposition/spearman_individual"])
     finally:
         restored.stop()
@@ -61,7 +63,8 @@ def test_cast_ppo_config_reuse_on_another_env() -> None:
         for _ in range(2):
             result = algo.train()
         conn = _connector(algo)
-        assert conn.n_fits == 2 and conn.decomposer.config.obs_dim == 18
+        assert conn.n_fits == 1 and conn._pending is not None  # second fit in the background
+        assert conn.decomposer.config.obs_dim == 18
         assert math.isfinite(result["decomposition/loss_trans"])
         assert math.isfinite(result["train/episode_return_mean"])
         # no ground truth in this env's infos: the recovery metric is absent, not invented

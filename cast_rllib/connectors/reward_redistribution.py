@@ -22,7 +22,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -31,6 +31,7 @@ from ray.rllib.connectors.connector_v2 import ConnectorV2
 from ray.rllib.core import ALL_MODULES
 
 from cast_rllib.configuration import check_keys
+from cast_rllib.connectors.background_fit import submit_fit
 from cast_rllib.connectors.buffer import TrajectoryBuffer
 from cast_rllib.connectors.episodes import EpisodeArrays, episodes_to_arrays, write_rewards
 from cast_rllib.connectors.methods import GROUND_TRUTH, LEARNED, check_method
@@ -53,17 +54,31 @@ class RedistributionConfig:
     inv_steps: int = 60  # Table A3: Phi_inv train_batches
     seed: int = 0
     decomposer: dict[str, Any] = field(default_factory=dict)  # e.g. CASTConfig overrides
+    # Episodes per minibatch of each fit, passed to the decomposer as ``batch_size`` unless
+    # ``decomposer`` sets it (None: the decomposer's own default). Paper I.4: 512; ours 128,
+    # the calibration prototype's size: a 50 + 60-update fit costs ~4x less, which is what lets
+    # CAST train at >= 0.85x the speed of reward-model-free PPO on 2 CPUs
+    # (benchmarks/README.md, training throughput).
+    fit_batch_size: int | None = 128
     checkpoint_buffer: bool = True  # put the buffer in checkpoints (exact resume)
-    # Fit a copy of the decomposer in a background thread on a snapshot of the buffer and
-    # swap it in when done (uses the core that sampling leaves idle). Rewards then come from
-    # the last *finished* fit, so runs are not bit-reproducible: off by default.
-    async_fit: bool = False
+    # Pipelined fits (ours): after the first (synchronous) fit, the fit started at iteration
+    # k runs in a background worker process on a snapshot of the buffer -- on the core that
+    # sampling leaves idle -- and is swapped in at iteration k + fit_every (waiting for it if
+    # it has not finished), when the next one starts. The rewards of iterations [k + M,
+    # k + 2M) thus come from the buffer as of iteration k: one fit interval of extra
+    # staleness, but the swap points are fixed, so runs stay reproducible and checkpoints
+    # resume exactly. False: every fit runs in the learner, blocking it.
+    async_fit: bool = True
+    # torch intra-op threads of the background fit's worker process (one core for the fit).
+    async_fit_threads: int = 1
 
     def __post_init__(self) -> None:
         check_method(self.method)
         if self.sign not in (1, -1):
             raise ValueError(f"sign must be +1 or -1, got {self.sign!r}")
-        for name in ("buffer_size", "fit_every"):
+        if self.fit_batch_size is not None and int(self.fit_batch_size) < 1:
+            raise ValueError(f"fit_batch_size must be >= 1 or None, got {self.fit_batch_size!r}")
+        for name in ("buffer_size", "fit_every", "async_fit_threads"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
         for name in ("warmup_episodes", "trans_steps", "inv_steps"):
@@ -96,8 +111,8 @@ class RewardRedistribution(ConnectorV2):
         self.n_fits = 0
         self.agent_ids: list[str] | None = None
         self.last_fit: dict[str, float] = {}
-        self._executor: ThreadPoolExecutor | None = None
-        self._pending: Future | None = None
+        self._pending: Future | None = None  # the background fit (async_fit)
+        self._swap_at: int | None = None  # the iteration at which it is swapped in
 
     # ------------------------------------------------------------------ pipeline
     def __call__(self, *, rl_module, batch, episodes, explore=None, shared_data=None,
@@ -109,21 +124,24 @@ class RewardRedistribution(ConnectorV2):
         arrays = episodes_to_arrays(episodes, self.agent_ids)
         self.agent_ids = arrays.agent_ids
         method = self.cfg.method
-        fit_seconds = 0.0
+        timing = {"fit_seconds": 0.0, "fit_wait_seconds": 0.0}
         new_rewards: np.ndarray | None = None
         if method in LEARNED:
             self._ensure_decomposer(arrays, rl_module, episodes)
             self.buffer.add(arrays.batch)
-            fit_seconds = self._collect_async_fit(wait=False)
+            if self._pending is not None and self.iteration >= self._swap_at:
+                timing = self._collect_async_fit()
             if self._should_fit():
-                if self.cfg.async_fit:
+                self.since_fit = 0
+                if self.cfg.async_fit and self.n_fits:
                     self._start_async_fit()
                 else:
                     start = time.perf_counter()
                     info = self.decomposer.fit(self.buffer.as_batch(),
                                                trans_steps=self.cfg.trans_steps,
                                                inv_steps=self.cfg.inv_steps)
-                    fit_seconds = time.perf_counter() - start
+                    timing["fit_seconds"] = time.perf_counter() - start
+                    timing["fit_wait_seconds"] = timing["fit_seconds"]
                     self._finish_fit(info)
             if self.n_fits:
                 new_rewards = self.cfg.sign * self.decomposer.redistribute(arrays.batch)
@@ -132,7 +150,7 @@ class RewardRedistribution(ConnectorV2):
         if new_rewards is not None:
             write_rewards(episodes, arrays, new_rewards)
         if metrics is not None:
-            self._log(metrics, arrays, new_rewards, fit_seconds)
+            self._log(metrics, arrays, new_rewards, timing)
         return batch
 
     def _should_fit(self) -> bool:
@@ -143,43 +161,42 @@ class RewardRedistribution(ConnectorV2):
     def _finish_fit(self, info: dict[str, float]) -> None:
         self.last_fit = {k: float(v) for k, v in info.items()}
         self.n_fits += 1
-        self.since_fit = 0
 
     def _start_async_fit(self) -> None:
-        """Fit a copy on a snapshot of the buffer in a worker thread."""
-        snapshot = copy.deepcopy(self.buffer).as_batch()
-        model = copy.deepcopy(self.decomposer)
-        cfg = self.cfg
+        """Fit the decomposer on a snapshot of the buffer in the background worker process
+        (see ``async_fit``); the decomposer in use stays as it is until the swap."""
+        # copies: the executor pickles them later, while the ring buffer keeps changing
+        self._pending = submit_fit(copy.deepcopy(self.decomposer),
+                                   copy.deepcopy(self.buffer.as_batch()),
+                                   self.cfg.trans_steps, self.cfg.inv_steps,
+                                   self.cfg.async_fit_threads)
+        self._swap_at = self.iteration + self.cfg.fit_every
 
-        def job():
-            start = time.perf_counter()
-            info = model.fit(snapshot, trans_steps=cfg.trans_steps, inv_steps=cfg.inv_steps)
-            return model, info, time.perf_counter() - start
-
-        if self._executor is None:
-            self._executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="cast-fit")
-        self._pending = self._executor.submit(job)
-        self.since_fit = 0
-
-    def _collect_async_fit(self, wait: bool) -> float:
-        """Swap in a finished background fit; returns its fit time (0 if none finished)."""
-        if self._pending is None or not (wait or self._pending.done()):
-            return 0.0
+    def _collect_async_fit(self) -> dict[str, float]:
+        """Swap in the pending background fit, waiting for it if it is still running."""
+        start = time.perf_counter()
         model, info, seconds = self._pending.result()
-        self._pending = None
+        wait = time.perf_counter() - start
+        self._pending, self._swap_at = None, None
         self.decomposer = model
         self._finish_fit(info)
-        return seconds
+        return {"fit_seconds": seconds, "fit_wait_seconds": wait}
 
     def _ensure_decomposer(self, arrays: EpisodeArrays, rl_module, episodes) -> None:
         dims = (arrays.batch.obs_dim, _n_actions(rl_module, episodes, arrays.agent_ids[0]),
                 arrays.batch.n_agents)
         if self.decomposer is None:
             self._dims = dims
-            self.decomposer = LEARNED[self.cfg.method](*dims, self.cfg.seed, self.cfg.decomposer)
+            self.decomposer = self._new_decomposer()
         elif dims != self._dims:
             raise ValueError(f"episodes changed shape (obs_dim, n_actions, n_agents) from "
                              f"{self._dims} to {dims}")
+
+    def _new_decomposer(self):
+        options = dict(self.cfg.decomposer)
+        if self.cfg.fit_batch_size is not None:
+            options.setdefault("batch_size", self.cfg.fit_batch_size)
+        return LEARNED[self.cfg.method](*self._dims, self.cfg.seed, options)
 
     @staticmethod
     def _ground_truth(arrays: EpisodeArrays, key: str) -> np.ndarray:
@@ -190,10 +207,10 @@ class RewardRedistribution(ConnectorV2):
         return np.where(arrays.batch.mask[..., None], values, 0.0)
 
     def _log(self, metrics, arrays: EpisodeArrays, new_rewards: np.ndarray | None,
-             fit_seconds: float) -> None:
+             timing: dict[str, float]) -> None:
         seen = arrays.env_rewards if new_rewards is None else new_rewards
         mask = arrays.batch.mask
-        values = {"fit_seconds": fit_seconds, "buffer_episodes": float(len(self.buffer)),
+        values = {**timing, "buffer_episodes": float(len(self.buffer)),
                   "num_fits": float(self.n_fits)}
         for name, key in (("spearman_individual", "individual_reward"),
                           ("spearman_transformed", "transformed_reward")):
@@ -211,8 +228,13 @@ class RewardRedistribution(ConnectorV2):
 
     # ------------------------------------------------------------------ state
     def get_state(self, components=None, *, not_components=None, **kwargs) -> dict[str, Any]:
-        self._collect_async_fit(wait=True)  # a checkpoint never misses an in-flight fit
+        pending = None
+        if self._pending is not None:  # wait for it, keep it pending: the resume is exact
+            model, info, seconds = self._pending.result()
+            pending = {"decomposer": model.state_dict(), "info": dict(info),
+                       "seconds": seconds, "swap_at": self._swap_at}
         return {
+            "pending_fit": pending,
             "config": self.cfg.to_dict(),
             "iteration": self.iteration, "since_fit": self.since_fit, "n_fits": self.n_fits,
             "agent_ids": self.agent_ids, "last_fit": dict(self.last_fit), "dims": self._dims,
@@ -230,11 +252,18 @@ class RewardRedistribution(ConnectorV2):
         self.last_fit = dict(state["last_fit"])
         self._dims = None if state["dims"] is None else tuple(state["dims"])
         if state["decomposer"] is not None:
-            self.decomposer = LEARNED[self.cfg.method](*self._dims, self.cfg.seed,
-                                                       self.cfg.decomposer)
+            self.decomposer = self._new_decomposer()
             self.decomposer.load_state_dict(state["decomposer"])
         if state["buffer"] is not None:
             self.buffer.load_state_dict(state["buffer"])
+        self._pending, self._swap_at = None, None
+        pending = state.get("pending_fit")
+        if pending is not None:
+            model = self._new_decomposer()
+            model.load_state_dict(pending["decomposer"])
+            self._pending = Future()
+            self._pending.set_result((model, pending["info"], pending["seconds"]))
+            self._swap_at = int(pending["swap_at"])
 
 
 def _n_actions(rl_module, episodes, agent_id: str) -> int:

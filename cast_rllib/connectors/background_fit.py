@@ -1,0 +1,48 @@
+"""Decomposer fits in a worker process, overlapping PPO's sampling (``async_fit``).
+
+A thread is not enough: the sampler (env stepping, RLlib connectors) and a fit's many small
+torch ops both need the GIL, so a fit thread only progresses in the gaps of the sampler and the
+two end up serialised (measured: ``benchmarks/training_throughput.py``). One spawned worker
+process per Python process (shared by every connector in it, started on first use) runs the
+fits instead; the model and the buffer snapshot travel by pickling, and the fitted model comes
+back the same way, so a background fit computes exactly what the same fit would in-process.
+"""
+
+from __future__ import annotations
+
+import atexit
+import multiprocessing
+import time
+from concurrent.futures import Future, ProcessPoolExecutor
+from typing import Any
+
+_EXECUTOR: ProcessPoolExecutor | None = None
+
+
+def _fit_job(model: Any, batch: Any, trans_steps: int, inv_steps: int, threads: int):
+    import torch
+
+    torch.set_num_threads(threads)
+    start = time.perf_counter()
+    info = model.fit(batch, trans_steps=trans_steps, inv_steps=inv_steps)
+    return model, info, time.perf_counter() - start
+
+
+def submit_fit(model: Any, batch: Any, trans_steps: int, inv_steps: int,
+               threads: int = 1) -> Future:
+    """Fit ``model`` on ``batch`` in the worker process; the future yields
+    ``(fitted model, fit info, fit seconds)``. ``model`` itself is left untouched."""
+    global _EXECUTOR
+    if _EXECUTOR is None:
+        _EXECUTOR = ProcessPoolExecutor(max_workers=1,
+                                        mp_context=multiprocessing.get_context("spawn"))
+        atexit.register(shutdown)
+    return _EXECUTOR.submit(_fit_job, model, batch, trans_steps, inv_steps, threads)
+
+
+def shutdown() -> None:
+    """Stop the worker process (it is started again on the next ``submit_fit``)."""
+    global _EXECUTOR
+    if _EXECUTOR is not None:
+        _EXECUTOR.shutdown(wait=True, cancel_futures=True)
+        _EXECUTOR = None
