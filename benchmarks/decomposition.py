@@ -96,6 +96,9 @@ def main() -> None:
     ap.add_argument("--scale", type=float, default=1.0, help="multiplies episodes and steps")
     ap.add_argument("--sections", default="1234")
     ap.add_argument("--agents", default="3,6,15", help="N values for sections 3-4")
+    ap.add_argument("--variants", default="linear,nonlinear", help="variants for section 3")
+    ap.add_argument("--next-obs", default="both", choices=("both", "on", "off"),
+                    help="use_next_obs settings of the N=3 rows (N=6/15: on)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     s = args.scale
@@ -135,10 +138,11 @@ def main() -> None:
             if n not in wanted:
                 continue
             episodes, trans, inv = int(episodes * s), int(trans * s), int(inv * s)
-            for variant in ("linear", "nonlinear"):
+            for variant in args.variants.split(","):
                 train, _ = collect_env_episodes(episodes, seed=0, n_predators=n, variant=variant)
                 test, truth = collect_env_episodes(500, seed=1, n_predators=n, variant=variant)
-                for next_obs in ((False, True) if n == 3 else (True,)):
+                settings = {"both": (False, True), "on": (True,), "off": (False,)}[args.next_obs]
+                for next_obs in (settings if n == 3 else (True,)):
                     if "3" not in args.sections:
                         continue
                     cast, cast_l, auroc, agents, secs = fit_and_evaluate(

@@ -4,7 +4,7 @@ cast, cast_l, ca_t, gt and episodic x 3 seeds, run as a sweep (2 trials at a tim
 under ``--workdir``), then the final evaluation return (mean of the last 3 evaluations) and the
 final live Spearman (mean of the last 3 iterations) per method, mean +/- std over seeds.
 Learned methods use sign +1 (the orientation of the latent is fixed label-free, see
-``CASTConfig.orient_latent``) and asynchronous fits.
+``CASTConfig.orient_latent``), the default pipelined background fits and ``fit_every`` 5.
 
     python benchmarks/learning.py [--iterations 40] [--workdir /tmp/cast_learning]
 """
@@ -32,8 +32,7 @@ def main() -> None:
         "grid": {"method": METHODS, "n_predators": [3], "variant": ["nonlinear"],
                  "seed": list(range(args.seeds)), "sign": [1]},
         "ppo": {"evaluation_interval": 2, "evaluation_episodes": 30},
-        "redistribution": {"async_fit": True, "fit_every": 5, "warmup_episodes": 160,
-                           "decomposer": {"batch_size": 256}},
+        "redistribution": {"fit_every": 5, "warmup_episodes": 160},
     }, source="benchmarks/learning.py")
     run_and_tabulate(sweep, Path(args.workdir), METHODS, ["nonlinear"])
 

@@ -6,15 +6,18 @@ Rows, for N = 3/6/15 predators (nonlinear episodic Predator-Prey):
   wrapped predators-only (random prey), 10 envs per runner, minibatch 250 x 5 epochs,
   2000 env steps per iteration -- the reference configuration of the notes;
 * ``gt``: ``cast_ppo_config`` with ground-truth individual rewards (no reward model);
-* ``cast``: the same with the CAST reward model, synchronous fits (default, reproducible);
-* ``cast async``: the same with ``async_fit=True`` (fits overlap sampling).
+* ``cast, fit_every M``: the same with the CAST reward model, synchronous fits every M
+  iterations;
+* ``cast async, fit_every M``: pipelined background fits (``async_fit=True``: the fit started
+  at iteration k is swapped in at k + M).
 
 All ``cast_ppo_config`` rows use its defaults (80 envs per runner, minibatch 500 x 3 epochs,
-2000 env steps per iteration, fit every 10 iterations with 50 + 60 updates of 512 episodes)
-and no evaluation. Each row: one warm-up iteration, then ``--iterations`` timed iterations
-(the first fit happens inside the timed window).
+2000 env steps per iteration, fits of 50 + 60 updates of 512 episodes) and no evaluation.
+Each row: two warm-up iterations (they hold the first, synchronous fit), then ``--iterations``
+timed iterations, a multiple of every M so that each row pays for its share of fits.
 
-    python benchmarks/training_throughput.py [--iterations 10] [--n 3 6 15]
+    python benchmarks/training_throughput.py [--iterations 40] [--n 3 6 15] [--fit-every 10 20]
+        [--rows gt "cast async"]
 """
 
 from __future__ import annotations
@@ -81,10 +84,13 @@ def anchor_config(n: int) -> PPOConfig:
             .learners(num_learners=0).debugging(seed=0))
 
 
-def measure(config: PPOConfig, iterations: int) -> tuple[float, float]:
+def measure(config: PPOConfig, iterations: int, warmup: int = 2) -> tuple[float, float]:
+    """Env steps per second over ``iterations`` after ``warmup`` untimed iterations (two: the
+    buffer reaches the 160 warm-up episodes and the first, synchronous fit happens)."""
     algo = config.build_algo()
     try:
-        algo.train()
+        for _ in range(warmup):
+            algo.train()
         steps, start = 0, time.perf_counter()
         for _ in range(iterations):
             steps += algo.train()["env_runners"]["num_env_steps_sampled"]
@@ -93,30 +99,49 @@ def measure(config: PPOConfig, iterations: int) -> tuple[float, float]:
         algo.stop()
 
 
+def cast_row(fit_every: int, async_fit: bool, batch_size: int | None):
+    redistribution = {"fit_every": fit_every, "async_fit": async_fit}
+    if batch_size:
+        redistribution["decomposer"] = {"batch_size": batch_size}
+    return lambda n: cast_ppo_config(n, "nonlinear", "cast", ppo=NO_EVAL,
+                                     redistribution=redistribution)
+
+
+NO_EVAL = {"evaluation_interval": 0}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--iterations", type=int, default=10)
+    ap.add_argument("--iterations", type=int, default=40,
+                    help="timed iterations (a multiple of every fit_every measured)")
     ap.add_argument("--n", type=int, nargs="+", default=[3, 6, 15])
+    ap.add_argument("--rows", nargs="+", default=None,
+                    help="run only the rows whose names start with one of these")
+    ap.add_argument("--fit-every", type=int, nargs="+", default=[10, 20],
+                    help="fit intervals of the cast rows (sync and async each)")
+    ap.add_argument("--batch-size", type=int, default=None,
+                    help="episodes per decomposer minibatch of the cast rows (default: config)")
+    ap.add_argument("--anchor-max-n", type=int, default=6,
+                    help="skip the slow mpe2 anchor above this N")
     args = ap.parse_args()
-    no_eval = {"evaluation_interval": 0}
-    rows = {
-        "anchor (RLlib PPO, mpe2)": lambda n: anchor_config(n),
-        "gt": lambda n: cast_ppo_config(n, "nonlinear", "gt", ppo=no_eval),
-        "cast": lambda n: cast_ppo_config(n, "nonlinear", "cast", ppo=no_eval),
-        "cast async": lambda n: cast_ppo_config(n, "nonlinear", "cast", ppo=no_eval,
-                                                redistribution={"async_fit": True}),
-    }
-    print(f"{args.iterations} timed iterations of 2000 env steps after one warm-up\n")
+    rows = {"anchor (RLlib PPO, mpe2)": anchor_config,
+            "gt": lambda n: cast_ppo_config(n, "nonlinear", "gt", ppo=NO_EVAL)}
+    for m in args.fit_every:
+        rows[f"cast, fit_every {m}"] = cast_row(m, False, args.batch_size)
+        rows[f"cast async, fit_every {m}"] = cast_row(m, True, args.batch_size)
+    print(f"{args.iterations} timed iterations of 2000 env steps after two warm-up ones\n")
     print("| N | run | env steps/s | x anchor | x gt |\n|---|---|---|---|---|")
     for n in args.n:
-        speeds = {}
+        speeds: dict[str, float] = {}
         for name, make in rows.items():
+            if name.startswith("anchor") and n > args.anchor_max_n:
+                continue
+            if args.rows and not any(name.startswith(r) for r in args.rows):
+                continue
             speeds[name], _ = measure(make(n), args.iterations)
-            anchor = speeds[next(iter(rows))]
-            gt = speeds.get("gt")
-            print(f"| {n} | {name} | {speeds[name]:,.0f} | {speeds[name] / anchor:.2f} "
-                  f"| {speeds[name] / gt:.2f} |" if gt else
-                  f"| {n} | {name} | {speeds[name]:,.0f} | {speeds[name] / anchor:.2f} | |",
+            ratios = [f"{speeds[name] / speeds[ref]:.2f}" if ref in speeds else ""
+                      for ref in ("anchor (RLlib PPO, mpe2)", "gt")]
+            print(f"| {n} | {name} | {speeds[name]:,.0f} | {ratios[0]} | {ratios[1]} |",
                   flush=True)
 
 
