@@ -17,6 +17,7 @@ Spearman is |rho| (the sign is not identifiable). Ground truth is used for these
 from __future__ import annotations
 
 import argparse
+import json
 import time
 
 import numpy as np
@@ -62,9 +63,11 @@ def per_agent(model: CASTModel, test: TrajectoryBatch, truth) -> str:
 
 
 def fit_and_evaluate(train, test, truth, trans_steps: int, inv_steps: int, chunks: int = 4,
-                     use_next_obs: bool = False, seed: int = 0, batch_size: int = 128):
+                     use_next_obs: bool = False, seed: int = 0, batch_size: int = 128,
+                     options: dict | None = None):
     model = CASTModel(CASTConfig(obs_dim=train.obs_dim, n_actions=5, n_agents=train.n_agents,
-                                 seed=seed, batch_size=batch_size, use_next_obs=use_next_obs))
+                                 seed=seed, batch_size=batch_size, use_next_obs=use_next_obs,
+                                 **(options or {})))
     start = time.perf_counter()
     for _ in range(chunks):
         model.fit(train, trans_steps=trans_steps // chunks, inv_steps=inv_steps // chunks)
@@ -97,6 +100,9 @@ def main() -> None:
     ap.add_argument("--sections", default="1234")
     ap.add_argument("--agents", default="3,6,15", help="N values for sections 3-4")
     ap.add_argument("--variants", default="linear,nonlinear", help="variants for section 3")
+    ap.add_argument("--decomposer", type=json.loads, default={},
+                    help='extra CASTConfig fields of sections 3-4, e.g. \'{"rt_normalisation": '
+                         '"standardise"}\'')
     ap.add_argument("--next-obs", default="both", choices=("both", "on", "off"),
                     help="use_next_obs settings of the N=3 rows (N=6/15: on)")
     args = ap.parse_args()
@@ -146,7 +152,8 @@ def main() -> None:
                     if "3" not in args.sections:
                         continue
                     cast, cast_l, auroc, agents, secs = fit_and_evaluate(
-                        train, test, truth, trans, inv, use_next_obs=next_obs)
+                        train, test, truth, trans, inv, use_next_obs=next_obs,
+                        options=args.decomposer)
                     print(f"| {n} | {variant} | {episodes} | {trans}/{inv} | {next_obs} "
                           f"| {cast:.3f} | {cast_l:.3f} | {auroc:.3f} | {agents} | {secs:.0f} |",
                           flush=True)
