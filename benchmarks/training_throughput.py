@@ -99,15 +99,15 @@ def measure(config: PPOConfig, iterations: int, warmup: int = 2) -> tuple[float,
         algo.stop()
 
 
+NO_EVAL = {"evaluation_interval": 0}
+
+
 def cast_row(fit_every: int, async_fit: bool, batch_size: int | None):
     redistribution = {"fit_every": fit_every, "async_fit": async_fit}
     if batch_size:
         redistribution["decomposer"] = {"batch_size": batch_size}
     return lambda n: cast_ppo_config(n, "nonlinear", "cast", ppo=NO_EVAL,
                                      redistribution=redistribution)
-
-
-NO_EVAL = {"evaluation_interval": 0}
 
 
 def main() -> None:

@@ -236,3 +236,21 @@ def test_background_fit_equals_an_in_process_fit() -> None:
     assert info == expected and seconds > 0
     np.testing.assert_array_equal(fitted.redistribute(batch), model.redistribute(batch))
     assert fitted.trans_updates == model.trans_updates == 3
+
+
+def test_buffer_snapshot_is_a_compact_independent_copy() -> None:
+    from cast_rllib.connectors.buffer import TrajectoryBuffer
+    from cast_rllib.decomposition.synthetic import synthetic_batch
+
+    batch, _ = synthetic_batch(7, horizon=4, n_agents=3, obs_dim=5, seed=0)
+    buffer = TrajectoryBuffer(5)
+    buffer.add(batch)  # 7 episodes into 5 slots: the ring has turned over
+    snap = buffer.snapshot()
+    before, got = buffer.as_batch(), snap.as_batch()
+    for name in ("obs", "next_obs", "actions", "episode_return", "mask"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(before, name))
+    assert snap.capacity == len(snap) == 5
+    kept = before.obs.copy()
+    buffer.add(batch.select(np.arange(3)))  # the live buffer changes, the snapshot does not
+    np.testing.assert_array_equal(snap.as_batch().obs, kept)
+    assert not np.array_equal(buffer.as_batch().obs, kept)

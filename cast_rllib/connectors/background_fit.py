@@ -19,25 +19,28 @@ from typing import Any
 _EXECUTOR: ProcessPoolExecutor | None = None
 
 
-def _fit_job(model: Any, batch: Any, trans_steps: int, inv_steps: int, threads: int):
+def _fit_job(model: Any, data: Any, trans_steps: int, inv_steps: int, threads: int):
     import torch
 
     torch.set_num_threads(threads)
+    batch = data.as_batch() if hasattr(data, "as_batch") else data
     start = time.perf_counter()
     info = model.fit(batch, trans_steps=trans_steps, inv_steps=inv_steps)
     return model, info, time.perf_counter() - start
 
 
-def submit_fit(model: Any, batch: Any, trans_steps: int, inv_steps: int,
+def submit_fit(model: Any, data: Any, trans_steps: int, inv_steps: int,
                threads: int = 1) -> Future:
-    """Fit ``model`` on ``batch`` in the worker process; the future yields
-    ``(fitted model, fit info, fit seconds)``. ``model`` itself is left untouched."""
+    """Fit ``model`` on ``data`` (a ``TrajectoryBatch``, or a buffer snapshot with
+    ``as_batch()``) in the worker process; the future yields ``(fitted model, fit info, fit
+    seconds)``. ``model`` itself is left untouched. Both are pickled later, by the executor's
+    feeder thread: pass objects that nothing else changes meanwhile."""
     global _EXECUTOR
     if _EXECUTOR is None:
         _EXECUTOR = ProcessPoolExecutor(max_workers=1,
                                         mp_context=multiprocessing.get_context("spawn"))
         atexit.register(shutdown)
-    return _EXECUTOR.submit(_fit_job, model, batch, trans_steps, inv_steps, threads)
+    return _EXECUTOR.submit(_fit_job, model, data, trans_steps, inv_steps, threads)
 
 
 def shutdown() -> None:

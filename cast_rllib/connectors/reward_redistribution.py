@@ -166,8 +166,7 @@ class RewardRedistribution(ConnectorV2):
         """Fit the decomposer on a snapshot of the buffer in the background worker process
         (see ``async_fit``); the decomposer in use stays as it is until the swap."""
         # copies: the executor pickles them later, while the ring buffer keeps changing
-        self._pending = submit_fit(copy.deepcopy(self.decomposer),
-                                   copy.deepcopy(self.buffer.as_batch()),
+        self._pending = submit_fit(copy.deepcopy(self.decomposer), self.buffer.snapshot(),
                                    self.cfg.trans_steps, self.cfg.inv_steps,
                                    self.cfg.async_fit_threads)
         self._swap_at = self.iteration + self.cfg.fit_every

@@ -218,7 +218,7 @@ class CASTModel(DecomposerBase):
         c = self.config
         nets = self.nets
         with torch.no_grad():
-            r_tilde = self._standardised_rt(inp)
+            r_tilde = self._normalised_rt(inp)
         mask_soft = torch.sigmoid(nets.phi_cau)
         ctx = nets.masked_context(inp.x, inp.a, inp.e, mask_soft)
         mu_p, lv_p = nets.prior(ctx)
@@ -277,9 +277,9 @@ class CASTModel(DecomposerBase):
     # ================================================================== helpers
     def _posterior(self, inp: Inputs, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         ctx = self.nets.masked_context(inp.x, inp.a, inp.e, mask)
-        return self.nets.encoder(ctx, self._standardised_rt(inp))
+        return self.nets.encoder(ctx, self._normalised_rt(inp))
 
-    def _standardised_rt(self, inp: Inputs) -> torch.Tensor:
+    def _normalised_rt(self, inp: Inputs) -> torch.Tensor:
         """Phi_trans's r_tilde, normalised per agent (``config.rt_normalisation``): the
         iVAE's input and reconstruction target."""
         rt = self.nets.transformed(inp.x, inp.a, inp.e)
@@ -302,7 +302,8 @@ class CASTModel(DecomposerBase):
         real = rt[inp.m.bool()].numpy()  # [M, N]
         self.rt_mean = real.mean(axis=0).astype(np.float64)
         self.rt_std = np.maximum(real.std(axis=0), 1e-6).astype(np.float64)
-        self.rt_rank_gauss.fit(real)
+        if self.config.rt_normalisation == "rank_gauss":
+            self.rt_rank_gauss.fit(real)
 
 
 

@@ -77,6 +77,9 @@ class CASTConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"CASTConfig.{name} must be a positive integer, got {value!r}")
+        knots = self.rt_knots
+        if isinstance(knots, bool) or not isinstance(knots, int) or knots < 2:
+            raise ValueError(f"CASTConfig.rt_knots must be an integer >= 2, got {knots!r}")
         for name in ("trans_steps", "inv_steps", "select_every"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
