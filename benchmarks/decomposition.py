@@ -2,8 +2,9 @@
 
 1. Fit throughput (trajectories/s) of Phi_trans and Phi_inv updates, N = 3/6/15 (env shapes).
 2. Synthetic nonlinear mixture: Spearman vs fitting steps, CAST vs CAST-L.
-3. Random-policy Predator-Prey episodes, N = 3/6/15, linear and nonlinear, with and without
-   ``use_next_obs``: pooled |Spearman| on held-out episodes of CAST (latent r) and CAST-L
+3. Random-policy Predator-Prey episodes (uniform random predators; ``--prey random`` as in the
+   calibration note, or the env's default ``flee``), N = 3/6/15, linear and nonlinear, with and
+   without ``use_next_obs``: pooled |Spearman| on held-out episodes of CAST (latent r) and CAST-L
    (Phi_trans's r_tilde) against the true individual reward, and the causal-mask AUROC.
 4. N=3 nonlinear: Spearman vs number of training episodes.
 5. STAS beside CAST on the same data and budget (synthetic and N=3 env episodes), and the fit
@@ -25,7 +26,7 @@ import torch
 
 from cast_rllib.decomposition import (CASTConfig, CASTModel, STASConfig, STASModel,
                                       TrajectoryBatch)
-from cast_rllib.decomposition.metrics import causal_mask_auroc, spearman
+from cast_rllib.decomposition.metrics import causal_mask_auroc, return_r2, spearman
 from cast_rllib.decomposition.synthetic import collect_env_episodes, synthetic_batch
 from cast_rllib.envs import PredatorPreyEnv
 
@@ -55,6 +56,11 @@ def evaluate(model: CASTModel, test: TrajectoryBatch, truth) -> tuple[float, flo
     return cast, cast_l, auroc
 
 
+def trans_r2(model: CASTModel, test: TrajectoryBatch) -> float:
+    """Held-out R^2 of Q explained by sum_t sum_n r_tilde (Phi_trans's fit; label-free)."""
+    return return_r2(model.transformed_rewards(test), test.episode_return, test.mask)
+
+
 def per_agent(model: CASTModel, test: TrajectoryBatch, truth) -> str:
     """Signed per-agent Spearman of CAST's latent: mixed signs reveal an inconsistent latent
     orientation across agents (which the pooled figure cannot tell from no signal)."""
@@ -72,7 +78,8 @@ def fit_and_evaluate(train, test, truth, trans_steps: int, inv_steps: int, chunk
     for _ in range(chunks):
         model.fit(train, trans_steps=trans_steps // chunks, inv_steps=inv_steps // chunks)
     seconds = time.perf_counter() - start
-    return (*evaluate(model, test, truth), per_agent(model, test, truth), seconds)
+    return (*evaluate(model, test, truth), trans_r2(model, test), per_agent(model, test, truth),
+            seconds)
 
 
 def stas_vs_cast(train, test, truth, updates: int, batch_size: int = 128) -> tuple:
@@ -93,6 +100,15 @@ def stas_vs_cast(train, test, truth, updates: int, batch_size: int = 128) -> tup
     return rho_c, rho_s, 2 * updates * batch_size / (t1 - t0), updates * batch_size / (t2 - t1)
 
 
+def env_data(episodes: int, n: int, variant: str, prey: str):
+    """(train, test, test truth): uniform-random predators, ``prey`` prey, seeds 0 / 1."""
+    train, _ = collect_env_episodes(episodes, seed=0, n_predators=n, variant=variant,
+                                    prey_policy=prey)
+    test, truth = collect_env_episodes(500, seed=1, n_predators=n, variant=variant,
+                                       prey_policy=prey)
+    return train, test, truth
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--threads", type=int, default=1)
@@ -102,9 +118,12 @@ def main() -> None:
     ap.add_argument("--variants", default="linear,nonlinear", help="variants for section 3")
     ap.add_argument("--decomposer", type=json.loads, default={},
                     help='extra CASTConfig fields of sections 3-4, e.g. \'{"rt_normalisation": '
-                         '"standardise"}\'')
+                         '"rank_gauss"}\'')
+    ap.add_argument("--prey", default="random", choices=("random", "flee"),
+                    help="prey policy of the env episodes of sections 3-5 (random: as in the "
+                         "calibration note; flee: the env's default scripted prey)")
     ap.add_argument("--next-obs", default="both", choices=("both", "on", "off"),
-                    help="use_next_obs settings of the N=3 rows (N=6/15: on)")
+                    help="use_next_obs settings of the section-3 rows")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     s = args.scale
@@ -132,10 +151,11 @@ def main() -> None:
             print(f"| {target} | {cast:.3f} | {cast_l:.3f} | {auroc:.3f} |", flush=True)
 
     if "3" in args.sections or "4" in args.sections:
-        print("\n## 3. Random-policy Predator-Prey episodes (held-out 500 episodes, batch 128)\n")
+        print(f"\n## 3. Random-policy Predator-Prey episodes, {args.prey} prey (held-out 500 "
+              "episodes, batch 128)\n")
         print("| N | variant | train episodes | updates trans/inv | next obs | CAST | CAST-L "
-              "| mask AUROC | CAST per agent (signed) | fit s |\n"
-              "|---|---|---|---|---|---|---|---|---|---|")
+              "| mask AUROC | Phi_trans R^2 | CAST per agent (signed) | fit s |\n"
+              "|---|---|---|---|---|---|---|---|---|---|---|")
         # N=3 is the calibration note's full budget (14k episodes, 8k Phi_trans / 3k Phi_inv
         # updates); N=6/15 are scaled down to what one core fits in about 15 minutes.
         plan = {3: (14000, 8000, 3000), 6: (5000, 2000, 1000), 15: (2000, 1000, 500)}
@@ -145,26 +165,26 @@ def main() -> None:
                 continue
             episodes, trans, inv = int(episodes * s), int(trans * s), int(inv * s)
             for variant in args.variants.split(","):
-                train, _ = collect_env_episodes(episodes, seed=0, n_predators=n, variant=variant)
-                test, truth = collect_env_episodes(500, seed=1, n_predators=n, variant=variant)
+                train, test, truth = env_data(episodes, n, variant, args.prey)
                 settings = {"both": (False, True), "on": (True,), "off": (False,)}[args.next_obs]
-                for next_obs in (settings if n == 3 else (True,)):
+                for next_obs in settings:
                     if "3" not in args.sections:
                         continue
-                    cast, cast_l, auroc, agents, secs = fit_and_evaluate(
+                    cast, cast_l, auroc, r2, agents, secs = fit_and_evaluate(
                         train, test, truth, trans, inv, use_next_obs=next_obs,
                         options=args.decomposer)
                     print(f"| {n} | {variant} | {episodes} | {trans}/{inv} | {next_obs} "
-                          f"| {cast:.3f} | {cast_l:.3f} | {auroc:.3f} | {agents} | {secs:.0f} |",
-                          flush=True)
+                          f"| {cast:.3f} | {cast_l:.3f} | {auroc:.3f} | {r2:.3f} | {agents} "
+                          f"| {secs:.0f} |", flush=True)
                 if n == 3 and variant == "nonlinear" and "4" in args.sections:
                     print("\n## 4. N=3 nonlinear, next obs: Spearman vs training episodes\n")
                     print("| episodes | CAST | CAST-L | mask AUROC | CAST per agent |\n"
                           "|---|---|---|---|---|")
                     for k in (3000, 7000):
                         k = int(k * s)
-                        cast, cast_l, auroc, agents, _ = fit_and_evaluate(
-                            train.select(np.arange(k)), test, truth, trans, inv, use_next_obs=True)
+                        cast, cast_l, auroc, _, agents, _ = fit_and_evaluate(
+                            train.select(np.arange(k)), test, truth, trans, inv, use_next_obs=True,
+                            options=args.decomposer)
                         print(f"| {k} | {cast:.3f} | {cast_l:.3f} | {auroc:.3f} | {agents} |",
                               flush=True)
                     print()
@@ -179,8 +199,7 @@ def main() -> None:
             test, truth = synthetic_batch(500, horizon=10, mixture=mixture, seed=1)
             data.append((f"synthetic {mixture}", train, test, truth, int(1000 * s)))
         for variant in ("linear", "nonlinear"):
-            train, _ = collect_env_episodes(int(7000 * s), seed=0, n_predators=3, variant=variant)
-            test, truth = collect_env_episodes(500, seed=1, n_predators=3, variant=variant)
+            train, test, truth = env_data(int(7000 * s), 3, variant, args.prey)
             data.append((f"env N=3 {variant}", train, test, truth, int(2000 * s)))
         for name, train, test, truth, updates in data:
             c, st, tc, ts = stas_vs_cast(train, test, truth, updates)

@@ -44,12 +44,13 @@ def test_same_seed_same_outputs_and_different_seed_differs() -> None:
     assert not np.array_equal(a.individual_rewards(batch), c.individual_rewards(batch))
 
 
-def test_state_round_trip_and_continued_training() -> None:
+@pytest.mark.parametrize("rt_normalisation", ["standardise", "rank_gauss"])
+def test_state_round_trip_and_continued_training(rt_normalisation: str) -> None:
     batch, _ = _small()
-    model = _model(seed=1)
+    model = _model(seed=1, rt_normalisation=rt_normalisation)
     model.fit(batch, trans_steps=10, inv_steps=10)
     state = model.state_dict()
-    clone = _model(seed=99)
+    clone = _model(seed=99, rt_normalisation=rt_normalisation)
     clone.load_state_dict(state)
     for x, y in zip(_outputs(model, batch), _outputs(clone, batch)):
         np.testing.assert_array_equal(x, y)

@@ -16,8 +16,8 @@ of r_t^n from phi_enc is more informative"), identifiable up to a monotone trans
 
 Numerics (ours, see :class:`CASTConfig`): observations are standardised with running
 statistics; ``L_trans`` regresses ``(Q - b * #agent-steps) / std(Q)`` with ``b`` the running
-mean of Q per agent-step (so ``r_tilde = std(Q) * Phi_trans + b``); ``r_tilde`` is mapped per
-agent onto N(0, 1) through its empirical quantiles for the iVAE (``rt_normalisation``); a
+mean of Q per agent-step (so ``r_tilde = std(Q) * Phi_trans + b``); ``r_tilde`` is standardised
+per agent (or mapped onto N(0, 1) through its quantiles, ``rt_normalisation``) for the iVAE; a
 validation split of each fit's batch selects, label-free, the best Phi_trans (held-out
 ``L_trans``) and Phi_inv (held-out negative ELBO) seen during that fit.
 """

@@ -36,7 +36,11 @@ class CASTConfig:
     leaky_relu_slope: float = 0.01  # ours: torch's default slope
 
     # --- optimisation (Table A3 / Appendix I.4) ---
-    lr_trans: float = 5e-4  # Table A3 (the I.4 text says 1e-4)
+    # Table A3 says 5e-4 (the I.4 text 1e-4); ours 1e-3: at batch 128 on N=3 random-policy
+    # episodes Phi_trans's held-out R^2 of Q reached 0.80 after 8k updates at 1e-3 against
+    # 0.44 at 5e-4, and the iVAE built on the better fit stopped collapsing
+    # (benchmarks/README.md, decomposition section 3c). Set 5e-4 for the paper's value.
+    lr_trans: float = 1e-3
     # Table A3 says 1e-4, the I.4 text 5e-4; calibration here favoured 5e-4
     # (../shared/notes/cast-calibration.md).
     lr_inv: float = 5e-4
@@ -51,11 +55,12 @@ class CASTConfig:
     min_logvar: float = -7.0  # clamp of every Gaussian log-variance (stability)
     max_logvar: float = 5.0
     decoder_logvar_init: float = -2.0  # learned log-variance of p(r_tilde | r), per agent
-    # How r_tilde is normalised per agent before the iVAE reconstructs it: "rank_gauss" (a
-    # monotone map through its empirical quantiles onto N(0, 1); see rank_gauss.py: rare
-    # collision rewards otherwise squeeze the informative bulk below the decoder's noise) or
-    # "standardise" (mean 0, std 1).
-    rt_normalisation: str = "rank_gauss"
+    # How r_tilde is normalised per agent before the iVAE reconstructs it: "standardise"
+    # (mean 0, std 1) or "rank_gauss" (a monotone map through its empirical quantiles onto
+    # N(0, 1), see rank_gauss.py). Standardised was better on every benchmark row once
+    # Phi_trans fitted Q (held-out R^2 0.37-0.80: 0.76/0.90/0.69 vs 0.70/0.52/0.48); rank-Gauss
+    # only helped when Phi_trans was poor (R^2 0.17, where standardised collapsed).
+    rt_normalisation: str = "standardise"
     rt_knots: int = 201  # quantile knots of the rank-Gauss map
     obs_norm_eps: float = 1e-4  # floor of the running std used to standardise observations
 
