@@ -25,7 +25,8 @@ class CASTConfig:
     # transform of unknown sign; the policy is trained with both signs and the better kept).
     sign: int = 1
     # Feed the post-step observation o_{t+1}^n too (MPE computes rewards after the step).
-    # Not in the paper; raised the calibration prototype's nonlinear Spearman 0.41 -> 0.51.
+    # Not in the paper; raised the calibration prototype's nonlinear Spearman 0.41 -> 0.51, and
+    # here (N=3 random prey, benchmarks/README.md 3c) linear 0.76 -> 0.94, nonlinear 0.90 -> 0.89.
     use_next_obs: bool = False
 
     # --- networks (Table A2; LeakyReLU after every hidden layer) ---
