@@ -254,3 +254,19 @@ def test_buffer_snapshot_is_a_compact_independent_copy() -> None:
     buffer.add(batch.select(np.arange(3)))  # the live buffer changes, the snapshot does not
     np.testing.assert_array_equal(snap.as_batch().obs, kept)
     assert not np.array_equal(buffer.as_batch().obs, kept)
+
+
+def test_use_next_obs_in_the_connector() -> None:
+    """``decomposer: {use_next_obs: true}``: the connector's batches carry o_{t+1} (the obs
+    shifted by one step, the final observation last) and the model fits and rewrites with it."""
+    episodes, module = _episodes(10)
+    batch = episodes_to_arrays(episodes).batch
+    np.testing.assert_array_equal(batch.next_obs[:, :-1], batch.obs[:, 1:])
+    assert not np.array_equal(batch.next_obs[:, -1], batch.obs[:, -1])
+    piece = RewardRedistribution(config={"method": "cast", "warmup_episodes": 1, "trans_steps": 3,
+                                         "inv_steps": 3, "async_fit": False,
+                                         "decomposer": {"batch_size": 16, "use_next_obs": True}})
+    piece(rl_module=module, batch={}, episodes=episodes)
+    assert piece.n_fits == 1 and piece.decomposer.config.use_next_obs
+    rewards = _rewards(episodes)
+    assert np.isfinite(rewards).all() and not np.allclose(rewards[:, :-1], 0)
