@@ -157,8 +157,11 @@ def main() -> None:
               "| mask AUROC | Phi_trans R^2 | CAST per agent (signed) | fit s |\n"
               "|---|---|---|---|---|---|---|---|---|---|---|")
         # N=3 is the calibration note's full budget (14k episodes, 8k Phi_trans / 3k Phi_inv
-        # updates); N=6/15 are scaled down to what one core fits in about 15 minutes.
-        plan = {3: (14000, 8000, 3000), 6: (5000, 2000, 1000), 15: (2000, 1000, 500)}
+        # updates, ~20 min on one core). N=6: the smallest budget run here where Phi_trans
+        # explains Q (held-out R^2 0.52, 0.83 with next obs; 5k episodes 2k/1k updates gave
+        # R^2 <= 0), ~1 hour on one core (pass '{"select_every": 100}': the held-out split is
+        # 8k episodes). N=15 is still scaled down to ~15 minutes (R^2 < 0: it needs a larger run).
+        plan = {3: (14000, 8000, 3000), 6: (80000, 10000, 3000), 15: (2000, 1000, 500)}
         wanted = {int(n) for n in args.agents.split(",")}
         for n, (episodes, trans, inv) in plan.items():
             if n not in wanted:
