@@ -159,11 +159,11 @@ def main() -> None:
         # N=3 is the calibration note's full budget (14k episodes, 8k Phi_trans / 3k Phi_inv
         # updates, ~20 min on one core). N=6: the smallest budget run here where Phi_trans
         # explains Q (held-out R^2 0.52, 0.83 with next obs; 5k episodes 2k/1k updates gave
-        # R^2 <= 0), ~1 hour on one core (pass '{"select_every": 100}': the held-out split is
-        # 8k episodes). N=15 is still scaled down to ~15 minutes (R^2 < 0: it needs a larger run).
-        plan = {3: (14000, 8000, 3000), 6: (80000, 10000, 3000), 15: (2000, 1000, 500)}
+        # R^2 <= 0), ~1 hour on one core; select_every 100 there, as the held-out split is 8k
+        # episodes. N=15 is still scaled down to ~15 minutes (R^2 < 0: it needs a larger run).
+        plan = {3: (14000, 8000, 3000, 20), 6: (80000, 10000, 3000, 100), 15: (2000, 1000, 500, 20)}
         wanted = {int(n) for n in args.agents.split(",")}
-        for n, (episodes, trans, inv) in plan.items():
+        for n, (episodes, trans, inv, select_every) in plan.items():
             if n not in wanted:
                 continue
             episodes, trans, inv = int(episodes * s), int(trans * s), int(inv * s)
@@ -175,7 +175,7 @@ def main() -> None:
                         continue
                     cast, cast_l, auroc, r2, agents, secs = fit_and_evaluate(
                         train, test, truth, trans, inv, use_next_obs=next_obs,
-                        options=args.decomposer)
+                        options={"select_every": select_every, **args.decomposer})
                     print(f"| {n} | {variant} | {episodes} | {trans}/{inv} | {next_obs} "
                           f"| {cast:.3f} | {cast_l:.3f} | {auroc:.3f} | {r2:.3f} | {agents} "
                           f"| {secs:.0f} |", flush=True)

@@ -58,9 +58,9 @@ class CASTConfig:
     decoder_logvar_init: float = -2.0  # learned log-variance of p(r_tilde | r), per agent
     # How r_tilde is normalised per agent before the iVAE reconstructs it: "standardise"
     # (mean 0, std 1) or "rank_gauss" (a monotone map through its empirical quantiles onto
-    # N(0, 1), see rank_gauss.py). Standardised was better on every benchmark row once
-    # Phi_trans fitted Q (held-out R^2 0.37-0.80: 0.76/0.90/0.69 vs 0.70/0.52/0.48); rank-Gauss
-    # only helped when Phi_trans was poor (R^2 0.17, where standardised collapsed).
+    # N(0, 1), see rank_gauss.py). Neither wins everywhere (benchmarks/README.md 3c, 3d): at
+    # N=3 standardised is better once Phi_trans fits Q (nonlinear 0.90 vs 0.52); at N=6
+    # nonlinear rank-Gauss is (0.80 vs <= 0.37), as collision jumps dominate the std there.
     rt_normalisation: str = "standardise"
     rt_knots: int = 201  # quantile knots of the rank-Gauss map
     obs_norm_eps: float = 1e-4  # floor of the running std used to standardise observations
