@@ -158,7 +158,7 @@ def test_rank_gauss_spreads_a_heavy_tailed_bulk_and_keeps_order() -> None:
     """Like r_tilde on Predator-Prey: a narrow bulk plus rare +20-sigma outliers."""
     import torch
 
-    from cast_rllib.decomposition.rank_gauss import RankGauss
+    from cast_rllib.decomposition.rt_normalisation import RankGauss
 
     rng = np.random.default_rng(0)
     values = rng.normal(0.0, 0.05, size=(20000, 2))

@@ -33,8 +33,8 @@ import torch
 from cast_rllib.decomposition.base import DecomposerBase, Inputs
 from cast_rllib.decomposition.batch import TrajectoryBatch
 from cast_rllib.decomposition.config import CASTConfig
-from cast_rllib.decomposition.networks import CASTNetworks, gaussian_kl, gaussian_nll
-from cast_rllib.decomposition.rank_gauss import RankGauss
+from cast_rllib.decomposition.ivae import PhiInv
+from cast_rllib.decomposition.networks import TransNetwork
 
 
 class CASTModel(DecomposerBase):
@@ -46,24 +46,14 @@ class CASTModel(DecomposerBase):
     def __init__(self, config: CASTConfig) -> None:
         super().__init__(config)
         c = config
-        self._feat_dim = c.obs_dim * (2 if c.use_next_obs else 1)
+        feat_dim = c.obs_dim * (2 if c.use_next_obs else 1)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(c.seed)
-            self.nets = CASTNetworks(
-                self._feat_dim, c.obs_dim, c.n_actions, c.n_agents,
-                trans_hidden=c.trans_hidden, prior_hidden=c.prior_hidden,
-                encoder_hidden=c.encoder_hidden, decoder_hidden=c.decoder_hidden,
-                slope=c.leaky_relu_slope, mask_init_logit=c.mask_init_logit,
-                decoder_logvar_init=c.decoder_logvar_init,
-            )
-        self.opt_trans = torch.optim.Adam(self.nets.phi_trans.parameters(), lr=c.lr_trans)
-        self.opt_inv = torch.optim.Adam(self.nets.inv_parameters(), lr=c.lr_inv)
+            self.phi_trans = TransNetwork(feat_dim, c.n_actions, c.n_agents,
+                                          hidden=c.trans_hidden, slope=c.leaky_relu_slope)
+            self.phi_inv = PhiInv(c, feat_dim, c.rt_normalisation)
+        self.opt_trans = torch.optim.Adam(self.phi_trans.parameters(), lr=c.lr_trans)
         self.rt_mean = np.zeros(c.n_agents)
-        self.rt_std = np.ones(c.n_agents)
-        self.rt_rank_gauss = RankGauss(c.n_agents, c.rt_knots)
-        self.orientation = np.ones(c.n_agents)
-        self.latent_mean = np.zeros(c.n_agents)
-        self.latent_std = np.ones(c.n_agents)
         self.n_fits = 0
         self.trans_updates = 0
         self.inv_updates = 0
@@ -87,15 +77,12 @@ class CASTModel(DecomposerBase):
         val = self._inputs(batch, val_idx) if val_idx.size else None
         info: dict[str, float] = {}
 
-        self.nets.train()
         info.update(self._fit_trans(batch, train_idx, val, trans_steps))
         self._update_rt_statistics(batch, train_idx)
         if self.trains_inv and inv_steps > 0 and self.trans_updates == 0:
             raise ValueError("fit: Phi_trans has never been trained; the iVAE needs its output")
         if self.trains_inv and inv_steps > 0:
             info.update(self._fit_inv(batch, train_idx, val, inv_steps))
-            self._calibrate_latent(batch, train_idx)
-        self.nets.eval()
         self.n_fits += 1
         info["mask_density"] = float(self.causal_mask(hard=True).astype(bool).mean())
         return info
@@ -105,28 +92,16 @@ class CASTModel(DecomposerBase):
         self._check(batch)
         scale, base = self._q_scale(), self._step_baseline()
         shift = torch.as_tensor(self._agent_shift(), dtype=torch.float32)
-        return self._map(batch, lambda inp: (self.nets.transformed(inp.x, inp.a, inp.e) + shift)
-                         * scale + base)
+        return self._map(batch, lambda inp: (self._rt(inp) + shift) * scale + base)
 
     def individual_rewards(self, batch: TrajectoryBatch) -> np.ndarray:
         """phi_enc's posterior mean of the individual reward ``r [B, T, N]`` (hard mask A42)."""
         self._check(batch)
-        hard = torch.as_tensor(self.causal_mask(hard=True), dtype=torch.float32)
-        mean, std, orient = (torch.as_tensor(v, dtype=torch.float32) for v in
-                             (self.latent_mean, self.latent_std, self.orientation))
-
-        def run(inp: Inputs) -> torch.Tensor:
-            mu, _ = self._posterior(inp, hard)
-            return (mu - mean) / std * orient
-        return self._map(batch, run)
+        return self._map(batch, lambda inp: self.phi_inv.individual_rewards(inp, self._rt(inp)))
 
     def causal_mask(self, hard: bool = True) -> np.ndarray:
         """``C = sigmoid(phi_cau) [N, D]``; ``hard``: entries below the threshold are 0 (Eq. A42)."""
-        with torch.no_grad():
-            c = torch.sigmoid(self.nets.phi_cau).numpy().astype(np.float64)
-        if hard:
-            c = np.where(c < self.config.mask_threshold, 0.0, c)
-        return c
+        return self.phi_inv.causal_mask(hard)
 
     def redistribute(self, batch: TrajectoryBatch) -> np.ndarray:
         """The per-step, per-agent reward used for policy learning (CAST: ``r``)."""
@@ -135,40 +110,30 @@ class CASTModel(DecomposerBase):
     def state_dict(self) -> dict[str, Any]:
         return {
             **self._base_state(),
-            "nets": copy.deepcopy(self.nets.state_dict()),
+            "phi_trans": copy.deepcopy(self.phi_trans.state_dict()),
             "opt_trans": copy.deepcopy(self.opt_trans.state_dict()),
-            "opt_inv": copy.deepcopy(self.opt_inv.state_dict()),
-            "rt_mean": self.rt_mean.copy(), "rt_std": self.rt_std.copy(),
-            "rt_rank_gauss": self.rt_rank_gauss.state_dict(),
-            "orientation": self.orientation.copy(),
-            "latent_mean": self.latent_mean.copy(), "latent_std": self.latent_std.copy(),
+            "phi_inv": self.phi_inv.state_dict(), "rt_mean": self.rt_mean.copy(),
             "counters": (self.n_fits, self.trans_updates, self.inv_updates),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self._load_base_state(state, ("obs_dim", "n_actions", "n_agents", "use_next_obs",
-                                      "trans_hidden", "prior_hidden", "encoder_hidden",
-                                      "decoder_hidden"))
-        self.nets.load_state_dict(state["nets"])
+                                      "rt_normalisation", "trans_hidden", "prior_hidden",
+                                      "encoder_hidden", "decoder_hidden"))
+        self.phi_trans.load_state_dict(state["phi_trans"])
         self.opt_trans.load_state_dict(state["opt_trans"])
-        self.opt_inv.load_state_dict(state["opt_inv"])
+        self.phi_inv.load_state_dict(state["phi_inv"])
         self.rt_mean = np.array(state["rt_mean"])
-        self.rt_std = np.array(state["rt_std"])
-        self.rt_rank_gauss.load_state_dict(state["rt_rank_gauss"])
-        self.orientation = np.array(state["orientation"])
-        self.latent_mean = np.array(state["latent_mean"])
-        self.latent_std = np.array(state["latent_std"])
         self.n_fits, self.trans_updates, self.inv_updates = state["counters"]
 
     # ============================================================ training steps
     def _fit_trans(self, batch: TrajectoryBatch, train_idx: np.ndarray, val: Inputs | None,
                    steps: int) -> dict[str, float]:
         """Phi_trans updates on L_trans (Sec. 2.3), keeping the best held-out state."""
-        trans = self.nets.phi_trans
+        trans = self.phi_trans
 
         def loss_fn(inp: Inputs) -> torch.Tensor:
-            pred = (self.nets.transformed(inp.x, inp.a, inp.e) * inp.m[..., None]).sum(dim=(1, 2))
-            return ((inp.q - pred) ** 2).mean()
+            return ((inp.q - (self._rt(inp) * inp.m[..., None]).sum(dim=(1, 2))) ** 2).mean()
 
         loss, best = self._train_selected(
             batch, train_idx, val, steps, loss_fn, self.opt_trans, self._val_trans,
@@ -178,15 +143,15 @@ class CASTModel(DecomposerBase):
 
     def _fit_inv(self, batch: TrajectoryBatch, train_idx: np.ndarray, val: Inputs | None,
                  steps: int) -> dict[str, float]:
-        """Phi_inv updates on L_ELBO (Eq. 5), keeping the best held-out state."""
-        def inv_state() -> dict[str, torch.Tensor]:
-            return copy.deepcopy({k: v for k, v in self.nets.state_dict().items()
-                                  if not k.startswith("phi_trans.")})
-
+        """Phi_inv updates on L_ELBO (Eq. 5), keeping the best held-out state, then the
+        latent conventions (:meth:`PhiInv.calibrate`) on a sample of the training episodes."""
+        head = self.phi_inv
         loss, best = self._train_selected(
-            batch, train_idx, val, steps, lambda inp: self._elbo_loss(inp, self.torch_gen),
-            self.opt_inv, self._val_elbo, inv_state,
-            lambda state: self.nets.load_state_dict(state, strict=False))
+            batch, train_idx, val, steps,
+            lambda inp: head.loss(inp, self._frozen_rt(inp), self.torch_gen), head.opt,
+            self._val_elbo, head.params_state, head.nets.load_state_dict)
+        sample = self._inputs(batch, train_idx[: 4 * self.config.batch_size])
+        head.calibrate(sample, self._frozen_rt(sample))
         self.inv_updates += steps
         return {"loss_elbo": loss, "val_loss_elbo": best}
 
@@ -213,32 +178,12 @@ class CASTModel(DecomposerBase):
         set_state(best[1])
         return loss, best[0]
 
-    def _elbo_loss(self, inp: Inputs, gen: torch.Generator) -> torch.Tensor:
-        """Eq. 5 with a sampled latent (the reparameterisation trick), per real step."""
-        c = self.config
-        nets = self.nets
-        with torch.no_grad():
-            r_tilde = self._normalised_rt(inp)
-        mask_soft = torch.sigmoid(nets.phi_cau)
-        ctx = nets.masked_context(inp.x, inp.a, inp.e, mask_soft)
-        mu_p, lv_p = nets.prior(ctx)
-        mu_q, lv_q = nets.encoder(ctx, r_tilde)
-        lv_p = lv_p.clamp(c.min_logvar, c.max_logvar)
-        lv_q = lv_q.clamp(c.min_logvar, c.max_logvar)
-        eps = torch.randn(mu_q.shape, generator=gen)
-        z = mu_q + torch.exp(0.5 * lv_q) * eps
-        dec_lv = nets.decoder_logvar.clamp(c.min_logvar, c.max_logvar)
-        nll = gaussian_nll(r_tilde, nets.decoder(z), dec_lv).sum(-1)
-        kl = gaussian_kl(mu_q, lv_q, mu_p, lv_p).sum(-1)
-        per_step = ((nll + kl) * inp.m).sum() / inp.m.sum()
-        return per_step + c.sparsity_lambda * mask_soft.sum()
-
-    # ============================================================ selection / orientation
+    # ============================================================ selection
     def _val_trans(self, val: Inputs | None) -> float:
         if val is None:
             return float("inf")
         with torch.no_grad():
-            pred = (self.nets.transformed(val.x, val.a, val.e) * val.m[..., None]).sum(dim=(1, 2))
+            pred = (self._rt(val) * val.m[..., None]).sum(dim=(1, 2))
             return float(((val.q - pred) ** 2).mean())
 
     def _val_elbo(self, val: Inputs | None) -> float:
@@ -246,27 +191,7 @@ class CASTModel(DecomposerBase):
             return float("inf")
         with torch.no_grad():  # the same noise for every candidate of this fit
             gen = torch.Generator().manual_seed(self.config.seed + 7919 * self.n_fits)
-            return float(self._elbo_loss(val, gen))
-
-    def _calibrate_latent(self, batch: TrajectoryBatch, train_idx: np.ndarray) -> None:
-        """Label-free conventions for the latent (see ``orient_latent``, ``align_agents``):
-        flip agent n's latent if the decoder's team reward ``sum_m phi_g(r)_m`` decreases in
-        it, and standardise each agent's latent over (a sample of) the fit data."""
-        c = self.config
-        inp = self._inputs(batch, train_idx[: 4 * c.batch_size])
-        hard = torch.as_tensor(self.causal_mask(hard=True), dtype=torch.float32)
-        with torch.no_grad():
-            mu, _ = self._posterior(inp, hard)
-        real = inp.m.bool()
-        if c.align_agents:
-            self.latent_mean = mu[real].mean(dim=0).double().numpy()
-            self.latent_std = np.maximum(mu[real].std(dim=0).double().numpy(), 1e-6)
-        if c.orient_latent:
-            z = mu.clone().requires_grad_(True)
-            self.nets.decoder(z).sum().backward()
-            slope = (z.grad * inp.m[..., None]).sum(dim=(0, 1)).numpy()
-            self.nets.zero_grad(set_to_none=True)
-            self.orientation = np.where(slope < 0, -1.0, 1.0)
+            return float(self.phi_inv.loss(val, self._rt(val), gen))
 
     def _agent_shift(self) -> np.ndarray:
         """Per-agent offsets (summing to 0) giving every agent's r_tilde the same mean."""
@@ -275,36 +200,24 @@ class CASTModel(DecomposerBase):
         return self.rt_mean.mean() - self.rt_mean
 
     # ================================================================== helpers
-    def _posterior(self, inp: Inputs, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        ctx = self.nets.masked_context(inp.x, inp.a, inp.e, mask)
-        return self.nets.encoder(ctx, self._normalised_rt(inp))
+    def _rt(self, inp: Inputs) -> torch.Tensor:
+        """Phi_trans's raw output ``[B, T, N]`` (units of std(Q), before shift and baseline)."""
+        return self.phi_trans(inp.x, inp.a, inp.e)
 
-    def _normalised_rt(self, inp: Inputs) -> torch.Tensor:
-        """Phi_trans's r_tilde, normalised per agent (``config.rt_normalisation``): the
-        iVAE's input and reconstruction target."""
-        rt = self.nets.transformed(inp.x, inp.a, inp.e)
-        if self.config.rt_normalisation == "rank_gauss":
-            return self.rt_rank_gauss(rt) * inp.m[..., None]
-        mean = torch.as_tensor(self.rt_mean, dtype=torch.float32)
-        std = torch.as_tensor(self.rt_std, dtype=torch.float32)
-        return (rt - mean) / std * inp.m[..., None]
-
-    def _eval_mode(self) -> None:
-        self.nets.eval()
+    def _frozen_rt(self, inp: Inputs) -> torch.Tensor:
+        """``_rt`` with gradients stopped (the iVAE's input and target, Eq. 5)."""
+        with torch.no_grad():
+            return self._rt(inp)
 
     def _update_rt_statistics(self, batch: TrajectoryBatch, idx: np.ndarray) -> None:
+        """Per-agent mean of r_tilde (``align_agents``) and Phi_inv's normaliser, on a sample
+        of the fit's training episodes."""
         if self.trans_updates == 0:
             return
-        idx = idx[: 4 * self.config.batch_size]
-        with torch.no_grad():
-            inp = self._inputs(batch, idx)
-            rt = self.nets.transformed(inp.x, inp.a, inp.e)
-        real = rt[inp.m.bool()].numpy()  # [M, N]
+        inp = self._inputs(batch, idx[: 4 * self.config.batch_size])
+        real = self._frozen_rt(inp)[inp.m.bool()].numpy()  # [M, N]
         self.rt_mean = real.mean(axis=0).astype(np.float64)
-        self.rt_std = np.maximum(real.std(axis=0), 1e-6).astype(np.float64)
-        if self.config.rt_normalisation == "rank_gauss":
-            self.rt_rank_gauss.fit(real)
-
+        self.phi_inv.normaliser.fit(real)
 
 
 class CASTLinear(CASTModel):

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from cast_rllib.configuration import check_keys
+from cast_rllib.decomposition.rt_normalisation import NORMALISATIONS
 
 
 @dataclass
@@ -58,9 +59,10 @@ class CASTConfig:
     decoder_logvar_init: float = -2.0  # learned log-variance of p(r_tilde | r), per agent
     # How r_tilde is normalised per agent before the iVAE reconstructs it: "standardise"
     # (mean 0, std 1) or "rank_gauss" (a monotone map through its empirical quantiles onto
-    # N(0, 1), see rank_gauss.py). Neither wins everywhere (benchmarks/README.md 3c, 3d): at
+    # N(0, 1), see rt_normalisation.py). Neither wins everywhere (benchmarks/README.md 3c-3e): at
     # N=3 standardised is better once Phi_trans fits Q (nonlinear 0.90 vs 0.52); at N=6
     # nonlinear rank-Gauss is (0.80 vs <= 0.37), as collision jumps dominate the std there.
+    # No label-free choice between them is known (a likelihood of r_tilde cannot tell, 3e).
     rt_normalisation: str = "standardise"
     rt_knots: int = 201  # quantile knots of the rank-Gauss map
     obs_norm_eps: float = 1e-4  # floor of the running std used to standardise observations
@@ -92,8 +94,8 @@ class CASTConfig:
                 raise ValueError(f"CASTConfig.{name} must be an integer >= 0, got {value!r}")
         if self.sign not in (1, -1):
             raise ValueError(f"CASTConfig.sign must be +1 or -1, got {self.sign!r}")
-        if self.rt_normalisation not in ("rank_gauss", "standardise"):
-            raise ValueError("CASTConfig.rt_normalisation must be 'rank_gauss' or 'standardise', "
+        if self.rt_normalisation not in NORMALISATIONS:
+            raise ValueError(f"CASTConfig.rt_normalisation must be one of {NORMALISATIONS}, "
                              f"got {self.rt_normalisation!r}")
         if not 0.0 <= self.val_fraction < 0.5:
             raise ValueError(f"CASTConfig.val_fraction must lie in [0, 0.5), got {self.val_fraction}")

@@ -29,14 +29,28 @@ def gaussian_nll(x: torch.Tensor, mu: torch.Tensor, logvar: torch.Tensor) -> tor
     return 0.5 * (logvar + (x - mu) ** 2 / logvar.exp() + math.log(2 * math.pi))
 
 
-class CASTNetworks(nn.Module):
-    """Phi_trans and Phi_inv = [phi_cau, phi_f, phi_enc, phi_g].
+class TransNetwork(nn.Module):
+    """``Phi_trans(x, a, e) -> r_tilde`` (Sec. 2.3, Table A2: FC256-FC128-FC1).
 
     Per agent-step inputs (built by the model): ``x`` = standardised observation features
     (``D`` or ``2D`` with the next observation), ``a`` = one-hot action, ``e`` = one-hot agent
     index.
+    """
 
-    * ``phi_trans(x, a, e) -> r_tilde`` (Sec. 2.3): FC256-FC128-FC1.
+    def __init__(self, feat_dim: int, n_actions: int, n_agents: int, *,
+                 hidden: tuple[int, ...], slope: float) -> None:
+        super().__init__()
+        self.net = mlp(feat_dim + n_actions + n_agents, hidden, 1, slope)
+
+    def forward(self, x: torch.Tensor, a: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
+        """``[..., N, F]`` inputs -> ``[..., N]``."""
+        return self.net(torch.cat([x, a, e], dim=-1)).squeeze(-1)
+
+
+class InvNetworks(nn.Module):
+    """Phi_inv = [phi_cau, phi_f, phi_enc, phi_g] (Eq. 3, Table A2), inputs as in
+    :class:`TransNetwork`.
+
     * ``phi_cau``: free parameters ``[N, D]``; ``C = sigmoid(phi_cau)`` (Eq. A42).
     * prior ``phi_f(C^n * x, a, e) -> (mu, logvar)`` of the latent individual reward r_t^n.
     * encoder ``phi_enc(C^n * x, a, e, r_tilde_t) -> (mu, logvar)`` (r_tilde_t: all N agents).
@@ -44,27 +58,17 @@ class CASTNetworks(nn.Module):
     """
 
     def __init__(self, feat_dim: int, obs_dim: int, n_actions: int, n_agents: int, *,
-                 trans_hidden: tuple[int, ...], prior_hidden: tuple[int, ...],
-                 encoder_hidden: tuple[int, ...], decoder_hidden: tuple[int, ...],
-                 slope: float, mask_init_logit: float, decoder_logvar_init: float) -> None:
+                 prior_hidden: tuple[int, ...], encoder_hidden: tuple[int, ...],
+                 decoder_hidden: tuple[int, ...], slope: float, mask_init_logit: float,
+                 decoder_logvar_init: float) -> None:
         super().__init__()
         self.obs_dim = obs_dim
         ctx = feat_dim + n_actions + n_agents
-        self.phi_trans = mlp(ctx, trans_hidden, 1, slope)
         self.phi_cau = nn.Parameter(torch.full((n_agents, obs_dim), float(mask_init_logit)))
         self.phi_f = mlp(ctx, prior_hidden, 2, slope)
         self.phi_enc = mlp(ctx + n_agents, encoder_hidden, 2, slope)
         self.phi_g = mlp(n_agents, decoder_hidden, n_agents, slope)
         self.decoder_logvar = nn.Parameter(torch.full((n_agents,), float(decoder_logvar_init)))
-
-    def inv_parameters(self) -> list[nn.Parameter]:
-        """Parameters of Phi_inv (everything except Phi_trans)."""
-        trans = {id(p) for p in self.phi_trans.parameters()}
-        return [p for p in self.parameters() if id(p) not in trans]
-
-    def transformed(self, x: torch.Tensor, a: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
-        """Phi_trans over ``[..., N, F]`` inputs -> ``[..., N]``."""
-        return self.phi_trans(torch.cat([x, a, e], dim=-1)).squeeze(-1)
 
     def masked_context(self, x: torch.Tensor, a: torch.Tensor, e: torch.Tensor,
                        c: torch.Tensor) -> torch.Tensor:
@@ -84,4 +88,5 @@ class CASTNetworks(nn.Module):
         return out[..., 0], out[..., 1]
 
     def decoder(self, r: torch.Tensor) -> torch.Tensor:
+        """Mean of ``p(r_tilde_t | r_t)`` (its log-variance: ``decoder_logvar``, per agent)."""
         return self.phi_g(r)

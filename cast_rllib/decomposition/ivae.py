@@ -1,0 +1,124 @@
+"""One Phi_inv of CAST: the iVAE of Eq. 3-5 with its own ``r_tilde`` normalisation.
+
+:class:`PhiInv` bundles the networks (:class:`~cast_rllib.decomposition.networks.InvNetworks`),
+their optimiser, the per-agent map ``h`` of ``r_tilde`` onto the iVAE's target scale
+(:mod:`~cast_rllib.decomposition.rt_normalisation`) and the label-free conventions of the latent
+(orientation, per-agent standardisation). Every method takes Phi_trans's raw output
+``rt [B, T, N]`` (:class:`~cast_rllib.decomposition.CASTModel` computes it, gradients stopped).
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import numpy as np
+import torch
+
+from cast_rllib.decomposition.base import Inputs
+from cast_rllib.decomposition.config import CASTConfig
+from cast_rllib.decomposition.networks import InvNetworks, gaussian_kl, gaussian_nll
+from cast_rllib.decomposition.rt_normalisation import make_normaliser
+
+
+class PhiInv:
+    """The iVAE ``[phi_cau, phi_f, phi_enc, phi_g]`` on ``h(r_tilde)``, ``h`` = ``normalisation``.
+
+    The networks are drawn from torch's global RNG at construction (the model seeds it)."""
+
+    def __init__(self, config: CASTConfig, feat_dim: int, normalisation: str) -> None:
+        c = config
+        self.config = config
+        self.normalisation = normalisation
+        self.nets = InvNetworks(
+            feat_dim, c.obs_dim, c.n_actions, c.n_agents, prior_hidden=c.prior_hidden,
+            encoder_hidden=c.encoder_hidden, decoder_hidden=c.decoder_hidden,
+            slope=c.leaky_relu_slope, mask_init_logit=c.mask_init_logit,
+            decoder_logvar_init=c.decoder_logvar_init)
+        self.opt = torch.optim.Adam(self.nets.parameters(), lr=c.lr_inv)
+        self.normaliser = make_normaliser(normalisation, c.n_agents, c.rt_knots)
+        self.orientation = np.ones(c.n_agents)
+        self.latent_mean = np.zeros(c.n_agents)
+        self.latent_std = np.ones(c.n_agents)
+
+    # ---------------------------------------------------------------- Eq. 5
+    def target(self, rt: torch.Tensor, inp: Inputs) -> torch.Tensor:
+        """``h(r_tilde)``: the encoder's input and the decoder's reconstruction target."""
+        return self.normaliser(rt) * inp.m[..., None]
+
+    def step_nll(self, inp: Inputs, rt: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        """Per step ``[B, T]``: reconstruction NLL of ``h(r_tilde)`` + KL(encoder || prior),
+        summed over agents, with a reparameterised latent sample (Eq. 5 without sparsity)."""
+        c, nets = self.config, self.nets
+        target = self.target(rt, inp)
+        ctx = nets.masked_context(inp.x, inp.a, inp.e, torch.sigmoid(nets.phi_cau))
+        mu_p, lv_p = nets.prior(ctx)
+        mu_q, lv_q = nets.encoder(ctx, target)
+        lv_p = lv_p.clamp(c.min_logvar, c.max_logvar)
+        lv_q = lv_q.clamp(c.min_logvar, c.max_logvar)
+        z = mu_q + torch.exp(0.5 * lv_q) * torch.randn(mu_q.shape, generator=gen)
+        dec_lv = nets.decoder_logvar.clamp(c.min_logvar, c.max_logvar)
+        nll = gaussian_nll(target, nets.decoder(z), dec_lv).sum(-1)
+        return nll + gaussian_kl(mu_q, lv_q, mu_p, lv_p).sum(-1)
+
+    def loss(self, inp: Inputs, rt: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+        """Eq. 5: negative ELBO per real step + lambda * sum C."""
+        per_step = (self.step_nll(inp, rt, gen) * inp.m).sum() / inp.m.sum()
+        return per_step + self.config.sparsity_lambda * torch.sigmoid(self.nets.phi_cau).sum()
+
+    # ------------------------------------------------------------ inference
+    def causal_mask(self, hard: bool) -> np.ndarray:
+        """``C = sigmoid(phi_cau) [N, D]``; ``hard``: entries below the threshold are 0 (A42)."""
+        with torch.no_grad():
+            c = torch.sigmoid(self.nets.phi_cau).numpy().astype(np.float64)
+        return np.where(c < self.config.mask_threshold, 0.0, c) if hard else c
+
+    def posterior(self, inp: Inputs, rt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """phi_enc's ``(mu, logvar)`` of the latent under the hard mask (Eq. A42)."""
+        hard = torch.as_tensor(self.causal_mask(hard=True), dtype=torch.float32)
+        ctx = self.nets.masked_context(inp.x, inp.a, inp.e, hard)
+        return self.nets.encoder(ctx, self.target(rt, inp))
+
+    def individual_rewards(self, inp: Inputs, rt: torch.Tensor) -> torch.Tensor:
+        """Posterior mean with the latent conventions applied (see :meth:`calibrate`)."""
+        mean, std, orient = (torch.as_tensor(v, dtype=torch.float32) for v in
+                             (self.latent_mean, self.latent_std, self.orientation))
+        mu, _ = self.posterior(inp, rt)
+        return (mu - mean) / std * orient
+
+    def calibrate(self, inp: Inputs, rt: torch.Tensor) -> None:
+        """Label-free conventions for the latent (``orient_latent``, ``align_agents``): flip
+        agent n's latent if the decoder's team reward ``sum_m phi_g(r)_m`` decreases in it,
+        and standardise each agent's latent over ``inp`` (a sample of the fit data)."""
+        c = self.config
+        with torch.no_grad():
+            mu, _ = self.posterior(inp, rt)
+        real = inp.m.bool()
+        if c.align_agents:
+            self.latent_mean = mu[real].mean(dim=0).double().numpy()
+            self.latent_std = np.maximum(mu[real].std(dim=0).double().numpy(), 1e-6)
+        if c.orient_latent:
+            z = mu.clone().requires_grad_(True)
+            self.nets.decoder(z).sum().backward()
+            slope = (z.grad * inp.m[..., None]).sum(dim=(0, 1)).numpy()
+            self.nets.zero_grad(set_to_none=True)
+            self.orientation = np.where(slope < 0, -1.0, 1.0)
+
+    # ------------------------------------------------------------------ state
+    def params_state(self) -> dict[str, torch.Tensor]:
+        """A copy of the network parameters (for held-out selection within a fit)."""
+        return copy.deepcopy(self.nets.state_dict())
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"nets": self.params_state(), "opt": copy.deepcopy(self.opt.state_dict()),
+                "normaliser": self.normaliser.state_dict(),
+                "orientation": self.orientation.copy(), "latent_mean": self.latent_mean.copy(),
+                "latent_std": self.latent_std.copy()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.nets.load_state_dict(state["nets"])
+        self.opt.load_state_dict(state["opt"])
+        self.normaliser.load_state_dict(state["normaliser"])
+        self.orientation = np.array(state["orientation"])
+        self.latent_mean = np.array(state["latent_mean"])
+        self.latent_std = np.array(state["latent_std"])
