@@ -63,6 +63,9 @@ def test_state_round_trip_and_continued_training(rt_normalisation: str) -> None:
         CASTModel(CASTConfig(obs_dim=6, n_actions=5, n_agents=3)).load_state_dict(state)
     with pytest.raises(ValueError, match="method"):
         CASTLinear(model.config).load_state_dict(state)
+    other = "rank_gauss" if rt_normalisation == "standardise" else "standardise"
+    with pytest.raises(ValueError, match="rt_normalisation"):
+        _model(seed=1, rt_normalisation=other).load_state_dict(state)
 
 
 def test_masked_steps_are_zero_in_every_output() -> None:
