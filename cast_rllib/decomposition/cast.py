@@ -149,7 +149,7 @@ class CASTModel(DecomposerBase):
         loss, best = self._train_selected(
             batch, train_idx, val, steps,
             lambda inp: head.loss(inp, self._frozen_rt(inp), self.torch_gen), head.opt,
-            self._val_elbo, head.params_state, head.nets.load_state_dict)
+            self._val_elbo_fn(val), head.params_state, head.nets.load_state_dict)
         sample = self._inputs(batch, train_idx[: 4 * self.config.batch_size])
         head.calibrate(sample, self._frozen_rt(sample))
         self.inv_updates += steps
@@ -186,12 +186,18 @@ class CASTModel(DecomposerBase):
             pred = (self._rt(val) * val.m[..., None]).sum(dim=(1, 2))
             return float(((val.q - pred) ** 2).mean())
 
-    def _val_elbo(self, val: Inputs | None) -> float:
+    def _val_elbo_fn(self, val: Inputs | None):
+        """Held-out negative ELBO of the current Phi_inv; Phi_trans is frozen during the iVAE
+        updates, so its output on the held-out split is computed once per fit."""
         if val is None or self.trans_updates == 0:
-            return float("inf")
-        with torch.no_grad():  # the same noise for every candidate of this fit
-            gen = torch.Generator().manual_seed(self.config.seed + 7919 * self.n_fits)
-            return float(self.phi_inv.loss(val, self._rt(val), gen))
+            return lambda _: float("inf")
+        val_rt = self._frozen_rt(val)
+
+        def score(_: Inputs | None) -> float:
+            with torch.no_grad():  # the same noise for every candidate of this fit
+                gen = torch.Generator().manual_seed(self.config.seed + 7919 * self.n_fits)
+                return float(self.phi_inv.loss(val, val_rt, gen))
+        return score
 
     def _agent_shift(self) -> np.ndarray:
         """Per-agent offsets (summing to 0) giving every agent's r_tilde the same mean."""
