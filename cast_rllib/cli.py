@@ -30,7 +30,8 @@ def _demo(args: argparse.Namespace) -> int:
     elapsed = time.perf_counter() - start
     summary = {
         "n_predators": args.n_predators, "variant": args.variant, "episodes": args.episodes,
-        "episode_return_mean": float(np.mean(returns)), "episode_return_std": float(np.std(returns)),
+        "episode_return_mean": float(np.mean(returns)),
+        "episode_return_std": float(np.std(returns)),
         "catches_per_episode": float(np.mean(catches)), "env_steps_per_second": steps / elapsed,
     }
     if args.output == "json":

@@ -53,7 +53,9 @@ def train(args: TrainArgs, stdout: TextIO | None = None, stderr: TextIO | None =
         if state_path is None or not state_path.exists():
             raise ValueError(f"--resume: no checkpoint found in {args.checkpoint_dir!r}")
         saved = json.loads(state_path.read_text())
-        if saved["args"]["method"] != args.method or saved["args"]["n_predators"] != args.n_predators:
+        same_run = (saved["args"]["method"] == args.method
+                    and saved["args"]["n_predators"] == args.n_predators)
+        if not same_run:
             raise ValueError(f"--resume: checkpoint in {ckpt_dir} is for {saved['args']}, "
                              "not these flags")
         build_config(args.n_predators, args.variant, args.method, args.sign, args.seed)

@@ -12,7 +12,8 @@ from cast_rllib.envs import PredatorPreyEnv, mixing_matrix, nonlinear_mixture, t
 
 # ---- literal transcriptions of Listings 1-3 (OCR slips fixed: rotations by i, rev_i = rew_i) --
 def _piecewise(x):
-    return np.piecewise(x, [x < 0, x >= 0], [lambda v: np.exp(v), lambda v: 5 * (1 + np.log(v + 1))])
+    return np.piecewise(x, [x < 0, x >= 0],
+                        [lambda v: np.exp(v), lambda v: 5 * (1 + np.log(v + 1))])
 
 
 def listing_1(rew):

@@ -132,7 +132,8 @@ def _write(tmp_path: Path, text: str) -> Path:
 
 @pytest.mark.parametrize("text, match", [
     ("name: x\ngrid: {method: [cast]}\nepochs: 3\n", r"unknown key\(s\) \['epochs'\]"),
-    ("name: x\ngrid: {method: [cast]}\niterations: many\n", "'iterations' must be a positive integer"),
+    ("name: x\ngrid: {method: [cast]}\niterations: many\n",
+     "'iterations' must be a positive integer"),
     ("name: x\ngrid: {}\n", "'grid' must be a non-empty mapping"),
     ("name: x\ngrid: {method: []}\n", "grid.method must be a non-empty list"),
     ("name: x\ngrid: {method: [cast], seed: [zero]}\n", "grid.seed values must be int"),

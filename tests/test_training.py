@@ -37,7 +37,8 @@ def test_cast_trains_reports_metrics_and_restores_exactly(tmp_path) -> None:
         # fit_every 1: a synchronous first fit at iteration 1, background fits started at 2
         # (swapped in at 3) and at 3 (still pending when the checkpoint is taken)
         assert _connector(algo).n_fits == 2 and _connector(algo)._swap_at == 4
-        probe = episodes_to_arrays(algo.env_runner.sample(num_episodes=4, random_actions=True)).batch
+        sampled = algo.env_runner.sample(num_episodes=4, random_actions=True)
+        probe = episodes_to_arrays(sampled).batch
         before = _connector(algo).decomposer.redistribute(probe)
         path = algo.save_to_path(str(tmp_path / "ckpt"))
     finally:

@@ -1,7 +1,8 @@
 """Return decomposition models (pure numpy + torch; nothing here imports Ray).
 
 ``CASTModel`` (paper Sec. 2.3), its ablations ``CASTLinear`` (CAST-L) and ``CATeam`` (CA-T),
-and the ``STASModel`` baseline, all under the :class:`RewardDecomposer` protocol, fitted on :class:`TrajectoryBatch`es.
+and the ``STASModel`` baseline, all under the :class:`RewardDecomposer` protocol, fitted on
+:class:`TrajectoryBatch`es.
 """
 
 from cast_rllib.decomposition.batch import TrajectoryBatch

@@ -30,7 +30,8 @@ class TrajectoryBatch:
             raise ValueError(f"obs must be non-empty [B, T, N, D], got shape {obs.shape}")
         actions = np.asarray(self.actions)
         if actions.shape != (b, t, n):
-            raise ValueError(f"actions must have shape (B, T, N) = {(b, t, n)}, got {actions.shape}")
+            raise ValueError(f"actions must have shape (B, T, N) = {(b, t, n)}, "
+                             f"got {actions.shape}")
         if not np.issubdtype(actions.dtype, np.integer):
             raise ValueError(f"actions must be integers (discrete), got dtype {actions.dtype}")
         q = _finite_float("episode_return", self.episode_return, ndim=1)

@@ -100,7 +100,8 @@ class CASTModel(DecomposerBase):
         return self._map(batch, lambda inp: self.phi_inv.individual_rewards(inp, self._rt(inp)))
 
     def causal_mask(self, hard: bool = True) -> np.ndarray:
-        """``C = sigmoid(phi_cau) [N, D]``; ``hard``: entries below the threshold are 0 (Eq. A42)."""
+        """``C = sigmoid(phi_cau) [N, D]``; ``hard``: entries below the threshold are 0
+        (Eq. A42)."""
         return self.phi_inv.causal_mask(hard)
 
     def redistribute(self, batch: TrajectoryBatch) -> np.ndarray:

@@ -80,7 +80,8 @@ class InvNetworks(nn.Module):
         out = self.phi_f(ctx)
         return out[..., 0], out[..., 1]
 
-    def encoder(self, ctx: torch.Tensor, r_tilde: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def encoder(self, ctx: torch.Tensor,
+                r_tilde: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``r_tilde [..., N]`` (one step, all agents) is broadcast to every agent's row."""
         n = ctx.shape[-2]
         rt = r_tilde.unsqueeze(-2).expand(*r_tilde.shape[:-1], n, r_tilde.shape[-1])

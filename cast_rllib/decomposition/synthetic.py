@@ -123,7 +123,10 @@ def collect_env_episodes(n_episodes: int, seed: int = 0,
     for b in range(n_episodes):
         o, _ = env.reset(seed=int(rng.integers(2**31)))
         for t in range(t_max):
-            act = policy(o) if policy is not None else dict(zip(agents, rng.integers(0, 5, n).tolist()))
+            if policy is not None:
+                act = policy(o)
+            else:
+                act = dict(zip(agents, rng.integers(0, 5, n).tolist()))
             o2, rew, _, _, info = env.step(act)
             obs[b, t] = [o[a] for a in agents]
             next_obs[b, t] = [o2[a] for a in agents]

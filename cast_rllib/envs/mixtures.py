@@ -41,7 +41,8 @@ def transform_a41(x: np.ndarray) -> np.ndarray:
     """Eq. A41: exp(x) for x < 0, 5 * (1 + log(x + 1)) for x >= 0 (elementwise)."""
     x = np.asarray(x, dtype=np.float64)
     negative = x < 0
-    return np.where(negative, np.exp(np.minimum(x, 0.0)), 5.0 * (1.0 + np.log(np.maximum(x, 0.0) + 1.0)))
+    positive_branch = 5.0 * (1.0 + np.log(np.maximum(x, 0.0) + 1.0))
+    return np.where(negative, np.exp(np.minimum(x, 0.0)), positive_branch)
 
 
 def linear_mixing(r: np.ndarray) -> np.ndarray:

@@ -205,7 +205,8 @@ class World:
         return plus_arr, minus_arr
 
     def predator_observations(self, time_value: float | None = None) -> np.ndarray:
-        """Predator observations ``[n_predators, obs_dim(+1)]`` float64 (``time_value`` appended)."""
+        """Predator observations ``[n_predators, obs_dim(+1)]`` float64 (``time_value``
+        appended)."""
         flat = self._flat
         if time_value is None:
             plus, minus = self._pred_obs_idx_no_time

@@ -114,12 +114,14 @@ def parse_sweep(data: dict[str, Any], source: str = "<dict>") -> SweepConfig:
         raise SweepConfigError(f"{source}: 'grid' must be a non-empty mapping of axes")
     bad_axes = sorted(set(grid) - set(AXES))
     if bad_axes:
-        raise SweepConfigError(f"{source}: unknown grid axis/axes {bad_axes}; allowed: {list(AXES)}")
+        raise SweepConfigError(f"{source}: unknown grid axis/axes {bad_axes}; "
+                               f"allowed: {list(AXES)}")
     if "method" not in grid:
         raise SweepConfigError(f"{source}: grid.method is required")
     for axis, values in grid.items():
         if not isinstance(values, list) or not values:
-            raise SweepConfigError(f"{source}: grid.{axis} must be a non-empty list, got {values!r}")
+            raise SweepConfigError(f"{source}: grid.{axis} must be a non-empty list, "
+                                   f"got {values!r}")
         want = AXIS_TYPES[axis]
         for v in values:
             if isinstance(v, bool) or not isinstance(v, want):
@@ -129,7 +131,8 @@ def parse_sweep(data: dict[str, Any], source: str = "<dict>") -> SweepConfig:
     for key in ("iterations", "checkpoint_every", "max_failures"):
         if key in data and (isinstance(data[key], bool) or not isinstance(data[key], int)
                             or data[key] < (0 if key == "max_failures" else 1)):
-            raise SweepConfigError(f"{source}: {key!r} must be a positive integer, got {data[key]!r}")
+            raise SweepConfigError(f"{source}: {key!r} must be a positive integer, "
+                                   f"got {data[key]!r}")
     if "cpus_per_trial" in data and not (isinstance(data["cpus_per_trial"], (int, float))
                                          and data["cpus_per_trial"] > 0):
         raise SweepConfigError(f"{source}: 'cpus_per_trial' must be > 0")

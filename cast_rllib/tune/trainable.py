@@ -3,8 +3,8 @@ baseline), as a Tune Trainable.
 
 Trial config: ``{"trial": {method, n_predators, variant, seed, sign}, "settings": {ppo,
 redistribution, baselines, rllib, env_config, iterations}}``. Each ``step`` is one
-``Algorithm.train()`` and reports the flat metric keys, ``env_steps``, the node id (for multi-node runs) and, for
-learned decomposers, the causal mask as the ``artifacts/causal_mask`` artifact.
+``Algorithm.train()`` and reports the flat metric keys, ``env_steps``, the node id (for multi-node
+runs) and, for learned decomposers, the causal mask as the ``artifacts/causal_mask`` artifact.
 """
 
 from __future__ import annotations
