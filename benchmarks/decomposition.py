@@ -49,23 +49,21 @@ def fit_throughput(n_agents: int, batch_size: int = 512, steps: int = 10) -> tup
     return steps * batch_size / (t1 - t0), steps * batch_size / (t2 - t1)
 
 
-def evaluate(model: CASTModel, test: TrajectoryBatch, truth) -> tuple[float, float, float]:
-    cast = abs(spearman(model.individual_rewards(test), truth.individual, test.mask))
-    cast_l = abs(spearman(model.transformed_rewards(test), truth.individual, test.mask))
+def evaluate(model: CASTModel, test: TrajectoryBatch, truth) -> tuple[float, float, float,
+                                                                    float, str]:
+    """(CAST |rho|, CAST-L |rho|, mask AUROC, Phi_trans's held-out R^2 of Q, signed per-agent
+    CAST rho), each output computed once.
+
+    The R^2 of Q explained by sum_t sum_n r_tilde is label-free; the signed per-agent Spearman
+    shows an inconsistent latent orientation across agents (mixed signs), which the pooled
+    figure cannot tell from no signal."""
+    r, r_tilde = model.individual_rewards(test), model.transformed_rewards(test)
+    cast = abs(spearman(r, truth.individual, test.mask))
+    cast_l = abs(spearman(r_tilde, truth.individual, test.mask))
     auroc = causal_mask_auroc(model.causal_mask(hard=False), truth.causal_mask)
-    return cast, cast_l, auroc
-
-
-def trans_r2(model: CASTModel, test: TrajectoryBatch) -> float:
-    """Held-out R^2 of Q explained by sum_t sum_n r_tilde (Phi_trans's fit; label-free)."""
-    return return_r2(model.transformed_rewards(test), test.episode_return, test.mask)
-
-
-def per_agent(model: CASTModel, test: TrajectoryBatch, truth) -> str:
-    """Signed per-agent Spearman of CAST's latent: mixed signs reveal an inconsistent latent
-    orientation across agents (which the pooled figure cannot tell from no signal)."""
-    rho = spearman(model.individual_rewards(test), truth.individual, test.mask, per_agent=True)
-    return "/".join(f"{v:+.2f}" for v in rho)
+    r2 = return_r2(r_tilde, test.episode_return, test.mask)
+    rho = spearman(r, truth.individual, test.mask, per_agent=True)
+    return cast, cast_l, auroc, r2, "/".join(f"{v:+.2f}" for v in rho)
 
 
 def fit_and_evaluate(train, test, truth, trans_steps: int, inv_steps: int, chunks: int = 4,
@@ -78,8 +76,7 @@ def fit_and_evaluate(train, test, truth, trans_steps: int, inv_steps: int, chunk
     for _ in range(chunks):
         model.fit(train, trans_steps=trans_steps // chunks, inv_steps=inv_steps // chunks)
     seconds = time.perf_counter() - start
-    return (*evaluate(model, test, truth), trans_r2(model, test), per_agent(model, test, truth),
-            seconds)
+    return (*evaluate(model, test, truth), seconds)
 
 
 def stas_vs_cast(train, test, truth, updates: int, batch_size: int = 128) -> tuple:
@@ -147,7 +144,7 @@ def main() -> None:
         for target in (100, 250, 500, 1000, 2000):
             model.fit(train, trans_steps=target - done, inv_steps=target - done)
             done = target
-            cast, cast_l, auroc = evaluate(model, test, truth)
+            cast, cast_l, auroc, *_ = evaluate(model, test, truth)
             print(f"| {target} | {cast:.3f} | {cast_l:.3f} | {auroc:.3f} |", flush=True)
 
     if "3" in args.sections or "4" in args.sections:
