@@ -59,10 +59,11 @@ class CASTConfig:
     decoder_logvar_init: float = -2.0  # learned log-variance of p(r_tilde | r), per agent
     # How r_tilde is normalised per agent before the iVAE reconstructs it: "standardise"
     # (mean 0, std 1) or "rank_gauss" (a monotone map through its empirical quantiles onto
-    # N(0, 1), see rt_normalisation.py). Neither wins everywhere (benchmarks/README.md 3c-3e): at
+    # N(0, 1), see rt_normalisation.py). Neither wins everywhere (benchmarks/README.md 3c-3f): at
     # N=3 standardised is better once Phi_trans fits Q (nonlinear 0.90 vs 0.52); at N=6
     # nonlinear rank-Gauss is (0.80 vs <= 0.37), as collision jumps dominate the std there.
-    # No label-free choice between them is known (a likelihood of r_tilde cannot tell, 3e).
+    # No label-free choice between them is known (a likelihood of r_tilde cannot tell, 3e;
+    # nor can how well each latent predicts Q through a learned readout, 3f).
     rt_normalisation: str = "standardise"
     rt_knots: int = 201  # quantile knots of the rank-Gauss map
     obs_norm_eps: float = 1e-4  # floor of the running std used to standardise observations
@@ -98,7 +99,8 @@ class CASTConfig:
             raise ValueError(f"CASTConfig.rt_normalisation must be one of {NORMALISATIONS}, "
                              f"got {self.rt_normalisation!r}")
         if not 0.0 <= self.val_fraction < 0.5:
-            raise ValueError(f"CASTConfig.val_fraction must lie in [0, 0.5), got {self.val_fraction}")
+            raise ValueError("CASTConfig.val_fraction must lie in [0, 0.5), "
+                             f"got {self.val_fraction}")
         for name in ("lr_trans", "lr_inv"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"CASTConfig.{name} must be > 0, got {getattr(self, name)!r}")
