@@ -149,6 +149,7 @@ def test_model_rejects_incompatible_batches() -> None:
 
 @pytest.mark.parametrize("kw, match", [({"sign": 0}, "sign must be"), ({"n_agents": 0}, "n_agents"),
                                        ({"val_fraction": 0.7}, "val_fraction"),
+                                       ({"val_max_episodes": 0}, "val_max_episodes"),
                                        ({"rt_normalisation": "rank"}, "rt_normalisation")])
 def test_bad_config_raises(kw, match) -> None:
     with pytest.raises(ValueError, match=match):
@@ -190,6 +191,13 @@ def test_validation_split_follows_the_episodes_not_their_positions() -> None:
     train2, val2 = model._split(batch.select(later))
     assert set(later[val2]) == set(val) & set(later)
     assert set(later[train2]) == set(train) & set(later)
+    # a cap on the scored held-out episodes leaves the training side as it was
+    capped = _model(val_max_episodes=10)
+    train3, val3 = capped._split(batch)
+    assert len(val3) == 10 and set(val3) < set(val)
+    assert sorted(train3.tolist()) == sorted(train.tolist())
+    train4, val4 = capped._split(batch.select(later))
+    assert set(later[val4]) <= set(val) and set(later[train4]) == set(train) & set(later)
 
 
 def test_metrics_on_known_values() -> None:

@@ -34,7 +34,8 @@ class Inputs:
 
 class DecomposerBase:
     """Common state and helpers; ``config`` needs ``obs_dim``, ``n_actions``, ``n_agents``,
-    ``seed``, ``batch_size``, ``use_next_obs``, ``obs_norm_eps`` and ``val_fraction``."""
+    ``seed``, ``batch_size``, ``use_next_obs``, ``obs_norm_eps``, ``val_fraction`` and
+    ``val_max_episodes``."""
 
     method = "base"
 
@@ -101,7 +102,9 @@ class DecomposerBase:
         An episode's side is a function of its content (a hash of its first observations and
         Q), not of its position: a buffer that grows or turns over between fits keeps every
         episode on the side it was on, so the held-out score of a later fit never rates a
-        state on episodes that an earlier fit trained on.
+        state on episodes that an earlier fit trained on. ``val_max_episodes`` caps the
+        held-out episodes that are scored (those of smallest hash); the other held-out
+        episodes are not trained on either, so the guarantee stands.
         """
         n = batch.n_episodes
         if n < 20 or self.config.val_fraction == 0:
@@ -112,8 +115,11 @@ class DecomposerBase:
                                                      digest_size=8).digest(), "little")
                       for i in range(n)], dtype=np.uint64) / float(2**64)
         is_val = u < self.config.val_fraction
-        train = np.flatnonzero(~is_val)
-        return self.rng.permutation(train), np.flatnonzero(is_val)
+        train, val = np.flatnonzero(~is_val), np.flatnonzero(is_val)
+        cap = self.config.val_max_episodes
+        if cap is not None and val.size > cap:  # score the cap of smallest hash; the rest
+            val = np.sort(val[np.argsort(u[val], kind="stable")[:cap]])  # stays unused
+        return self.rng.permutation(train), val
 
     def _minibatches(self, batch: TrajectoryBatch, idx: np.ndarray, steps: int
                      ) -> Iterator[Inputs]:

@@ -70,6 +70,9 @@ class CASTConfig:
 
     # --- label-free model selection (ours; the iVAE is non-monotone in training steps) ---
     val_fraction: float = 0.1  # episodes of each fit's batch held out for selection
+    # At most this many held-out episodes are scored (None: all); selection's cost grows with
+    # the buffer (N=6, 80k episodes: 8k held out), the unscored ones stay out of training.
+    val_max_episodes: int | None = None
     select_every: int = 20  # evaluate held-out losses every this many updates
     # Latent orientation: flip each agent's latent so that raising it raises the decoder's
     # team reward sum_n phi_g(r)_n (a label-free way to fix the per-agent sign).
@@ -98,6 +101,10 @@ class CASTConfig:
         if self.rt_normalisation not in NORMALISATIONS:
             raise ValueError(f"CASTConfig.rt_normalisation must be one of {NORMALISATIONS}, "
                              f"got {self.rt_normalisation!r}")
+        cap = self.val_max_episodes
+        if cap is not None and (isinstance(cap, bool) or not isinstance(cap, int) or cap < 1):
+            raise ValueError("CASTConfig.val_max_episodes must be None or a positive integer, "
+                             f"got {cap!r}")
         if not 0.0 <= self.val_fraction < 0.5:
             raise ValueError("CASTConfig.val_fraction must lie in [0, 0.5), "
                              f"got {self.val_fraction}")

@@ -65,6 +65,7 @@ class STASConfig:
     use_next_obs: bool = False  # ours (as in CASTConfig)
     obs_norm_eps: float = 1e-4
     val_fraction: float = 0.0  # STAS keeps the last state (no held-out selection)
+    val_max_episodes: int | None = None  # as CASTConfig (unused while val_fraction is 0)
     # As CASTConfig.align_agents: per-agent offsets summing to 0 (invisible to the loss)
     # are set so that every agent's mean reward is equal, for comparable per-agent rewards.
     align_agents: bool = True
