@@ -61,7 +61,8 @@ class CASTConfig:
     # (mean 0, std 1) or "rank_gauss" (a monotone map through its empirical quantiles onto
     # N(0, 1), see rt_normalisation.py). Neither wins everywhere (benchmarks/README.md 3c-3f): at
     # N=3 standardised is better once Phi_trans fits Q (nonlinear 0.90 vs 0.52); at N=6
-    # nonlinear rank-Gauss is (0.80 vs <= 0.37), as collision jumps dominate the std there.
+    # rank-Gauss is (nonlinear 0.80 vs <= 0.37, linear 0.86 vs 0.82), as collision jumps
+    # dominate the std there.
     # No label-free choice between them is known (a likelihood of r_tilde cannot tell, 3e;
     # nor can how well each latent predicts Q through a learned readout, 3f).
     rt_normalisation: str = "standardise"
