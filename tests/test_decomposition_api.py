@@ -44,13 +44,15 @@ def test_same_seed_same_outputs_and_different_seed_differs() -> None:
     assert not np.array_equal(a.individual_rewards(batch), c.individual_rewards(batch))
 
 
-@pytest.mark.parametrize("rt_normalisation", ["standardise", "rank_gauss"])
+@pytest.mark.parametrize("rt_normalisation",
+                         ["rank_gauss_then_standardise", "standardise", "rank_gauss"])
 def test_state_round_trip_and_continued_training(rt_normalisation: str) -> None:
     batch, _ = _small()
-    model = _model(seed=1, rt_normalisation=rt_normalisation)
+    # the scheduled map switches at the second fit, after the round trip
+    model = _model(seed=1, rt_normalisation=rt_normalisation, rt_warmup_inv_updates=10)
     model.fit(batch, trans_steps=10, inv_steps=10)
     state = model.state_dict()
-    clone = _model(seed=99, rt_normalisation=rt_normalisation)
+    clone = _model(seed=99, rt_normalisation=rt_normalisation, rt_warmup_inv_updates=10)
     clone.load_state_dict(state)
     for x, y in zip(_outputs(model, batch), _outputs(clone, batch)):
         np.testing.assert_array_equal(x, y)
@@ -63,7 +65,7 @@ def test_state_round_trip_and_continued_training(rt_normalisation: str) -> None:
         CASTModel(CASTConfig(obs_dim=6, n_actions=5, n_agents=3)).load_state_dict(state)
     with pytest.raises(ValueError, match="method"):
         CASTLinear(model.config).load_state_dict(state)
-    other = "rank_gauss" if rt_normalisation == "standardise" else "standardise"
+    other = "rank_gauss" if rt_normalisation != "rank_gauss" else "standardise"
     with pytest.raises(ValueError, match="rt_normalisation"):
         _model(seed=1, rt_normalisation=other).load_state_dict(state)
 
@@ -178,6 +180,33 @@ def test_rank_gauss_spreads_a_heavy_tailed_bulk_and_keeps_order() -> None:
         order = np.argsort(values[:, col])
         assert np.all(np.diff(out[order, col]) >= 0)  # monotone
     assert spearman(out[None], values[None]) > 0.999
+
+
+def test_scheduled_map_is_rank_gauss_then_standardised() -> None:
+    """``rank_gauss_then_standardise``: the iVAE's target is the rank-Gauss map until
+    ``rt_warmup_inv_updates`` updates are made, the standardised map from the next fit on."""
+    import torch
+
+    batch, _ = _small()
+    model = _model(rt_warmup_inv_updates=15)
+    assert model.config.rt_normalisation == "rank_gauss_then_standardise"  # the default
+    inp = model._inputs(batch, np.arange(200))
+    seen = []
+    for _ in range(3):  # 10 updates per fit: the first two fits start below 15 updates
+        model.fit(batch, trans_steps=5, inv_steps=10)
+        scheduled = model.phi_inv.normaliser
+        seen.append(scheduled.standardising)
+        rt = model._frozen_rt(inp)
+        active = scheduled.standardiser if seen[-1] else scheduled.rank_gauss
+        other = scheduled.rank_gauss if seen[-1] else scheduled.standardiser
+        target = model.phi_inv.target(rt, inp)
+        assert torch.equal(target, active(rt) * inp.m[..., None])
+        assert not torch.allclose(target, other(rt) * inp.m[..., None], atol=1e-2)
+        real = active(rt)[inp.m.bool()]  # fitted on this fit's r_tilde: ~N(0, 1) marginals
+        assert real.mean(0).abs().max() < 0.2 and (real.std(0) - 1).abs().max() < 0.2
+    assert seen == [False, False, True]
+    with pytest.raises(ValueError, match="rt_warmup_inv_updates"):
+        _model(rt_warmup_inv_updates=-1)
 
 
 def test_validation_split_follows_the_episodes_not_their_positions() -> None:

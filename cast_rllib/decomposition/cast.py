@@ -16,10 +16,10 @@ of r_t^n from phi_enc is more informative"), identifiable up to a monotone trans
 
 Numerics (ours, see :class:`CASTConfig`): observations are standardised with running
 statistics; ``L_trans`` regresses ``(Q - b * #agent-steps) / std(Q)`` with ``b`` the running
-mean of Q per agent-step (so ``r_tilde = std(Q) * Phi_trans + b``); ``r_tilde`` is standardised
-per agent (or mapped onto N(0, 1) through its quantiles, ``rt_normalisation``) for the iVAE; a
-validation split of each fit's batch selects, label-free, the best Phi_trans (held-out
-``L_trans``) and Phi_inv (held-out negative ELBO) seen during that fit.
+mean of Q per agent-step (so ``r_tilde = std(Q) * Phi_trans + b``); ``r_tilde`` is mapped per
+agent onto N(0, 1) through its quantiles for the iVAE's first updates, then standardised
+(``rt_normalisation``); a validation split of each fit's batch selects, label-free, the best
+Phi_trans (held-out ``L_trans``) and Phi_inv (held-out negative ELBO) seen during that fit.
 """
 
 from __future__ import annotations
@@ -224,7 +224,7 @@ class CASTModel(DecomposerBase):
         inp = self._inputs(batch, idx[: 4 * self.config.batch_size])
         real = self._frozen_rt(inp)[inp.m.bool()].numpy()  # [M, N]
         self.rt_mean = real.mean(axis=0).astype(np.float64)
-        self.phi_inv.normaliser.fit(real)
+        self.phi_inv.normaliser.fit(real, self.inv_updates)
 
 
 class CASTLinear(CASTModel):

@@ -57,15 +57,20 @@ class CASTConfig:
     min_logvar: float = -7.0  # clamp of every Gaussian log-variance (stability)
     max_logvar: float = 5.0
     decoder_logvar_init: float = -2.0  # learned log-variance of p(r_tilde | r), per agent
-    # How r_tilde is normalised per agent before the iVAE reconstructs it: "standardise"
-    # (mean 0, std 1) or "rank_gauss" (a monotone map through its empirical quantiles onto
-    # N(0, 1), see rt_normalisation.py). Neither wins everywhere (benchmarks/README.md 3c-3f): at
-    # N=3 standardised is better once Phi_trans fits Q (nonlinear 0.90 vs 0.52); at N=6
-    # rank-Gauss is (nonlinear 0.80 vs <= 0.37, linear 0.86 vs 0.82), as collision jumps
-    # dominate the std there.
-    # No label-free choice between them is known (a likelihood of r_tilde cannot tell, 3e;
-    # nor can how well each latent predicts Q through a learned readout, 3f).
-    rt_normalisation: str = "standardise"
+    # How r_tilde is mapped per agent (a strictly increasing map, so Prop. 2.1 still holds)
+    # before the iVAE reconstructs it: "standardise" (mean 0, std 1), "rank_gauss" (through its
+    # empirical quantiles onto N(0, 1), see rt_normalisation.py) or, the default,
+    # "rank_gauss_then_standardise": rank-Gauss for the first rt_warmup_inv_updates iVAE
+    # updates, standardised after (ours). Neither fixed map wins everywhere (benchmarks/README.md
+    # 3c-3f): standardised wins at N=3 (nonlinear 0.90 vs 0.52), rank-Gauss at N=6 (nonlinear
+    # 0.80 vs <= 0.37, linear 0.86 vs 0.82), and no label-free score chooses between them (3e,
+    # 3f). The scheduled map beats both at N=3 (nonlinear 0.92, linear 0.96) and the
+    # standardised one at N=6 nonlinear (0.75 vs 0.37; rank-Gauss alone 0.80, CAST-L 0.79) (3g).
+    rt_normalisation: str = "rank_gauss_then_standardise"
+    # iVAE updates on the rank-Gauss map before the switch (ours; in 3g the switch came after
+    # one 750-update fit at N=3 and after 500 updates at N=6). It happens at the start of the
+    # first fit that begins with at least this many updates made.
+    rt_warmup_inv_updates: int = 500
     rt_knots: int = 201  # quantile knots of the rank-Gauss map
     obs_norm_eps: float = 1e-4  # floor of the running std used to standardise observations
 
@@ -93,7 +98,7 @@ class CASTConfig:
         knots = self.rt_knots
         if isinstance(knots, bool) or not isinstance(knots, int) or knots < 2:
             raise ValueError(f"CASTConfig.rt_knots must be an integer >= 2, got {knots!r}")
-        for name in ("trans_steps", "inv_steps", "select_every"):
+        for name in ("trans_steps", "inv_steps", "select_every", "rt_warmup_inv_updates"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ValueError(f"CASTConfig.{name} must be an integer >= 0, got {value!r}")

@@ -36,7 +36,8 @@ class PhiInv:
             slope=c.leaky_relu_slope, mask_init_logit=c.mask_init_logit,
             decoder_logvar_init=c.decoder_logvar_init)
         self.opt = torch.optim.Adam(self.nets.parameters(), lr=c.lr_inv)
-        self.normaliser = make_normaliser(normalisation, c.n_agents, c.rt_knots)
+        self.normaliser = make_normaliser(normalisation, c.n_agents, c.rt_knots,
+                                          c.rt_warmup_inv_updates)
         self.orientation = np.ones(c.n_agents)
         self.latent_mean = np.zeros(c.n_agents)
         self.latent_std = np.ones(c.n_agents)

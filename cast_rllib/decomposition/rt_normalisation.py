@@ -8,6 +8,13 @@ increasing ``h_n`` keeps what it can recover; it changes what its Gaussian decod
   on Predator-Prey: rare collisions sit ~20 standard deviations above the bulk, whose spread (the
   distance term, which carries most of the ranking) is then ~0.05 standard deviations -- below
   the decoder's noise, so a standardised latent stops encoding it (N=6, benchmarks/README.md 3d).
+* ``RankGaussThenStandardise``: rank-Gauss for the iVAE's first ``warmup`` updates, standardised
+  after. Our reading of benchmarks/README.md 3g: the rank-Gauss phase orients every agent's
+  latent along the bulk, and the standardised phase, started there, keeps it (N=6) or unmixes
+  further through the collision jumps (N=3).
+
+Every map is refitted at the start of each fit, ``fit(values, inv_updates)`` with the number of
+iVAE updates made before that fit (only the scheduled map uses it).
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ class Standardiser:
         self.mean = np.zeros(n_columns)
         self.std = np.ones(n_columns)
 
-    def fit(self, values: np.ndarray) -> None:
+    def fit(self, values: np.ndarray, inv_updates: int = 0) -> None:
         """``values [M, n_columns]``."""
         self.mean = values.mean(axis=0).astype(np.float64)
         self.std = np.maximum(values.std(axis=0), 1e-6).astype(np.float64)
@@ -50,7 +57,7 @@ class RankGauss:
         # identity-like start: knots at the normal quantiles themselves
         self.knots = np.tile(self.targets, (n_columns, 1))
 
-    def fit(self, values: np.ndarray) -> None:
+    def fit(self, values: np.ndarray, inv_updates: int = 0) -> None:
         """``values [M, n_columns]``: set the knots to the columns' empirical quantiles."""
         knots = np.quantile(values, self.probs, axis=0).T.astype(np.float64)
         self.knots = np.ascontiguousarray(np.maximum.accumulate(knots, axis=1))
@@ -73,13 +80,46 @@ class RankGauss:
         self.knots = np.ascontiguousarray(state["knots"], dtype=np.float64)
 
 
-NORMALISATIONS = ("standardise", "rank_gauss")
+class RankGaussThenStandardise:
+    """:class:`RankGauss` while fewer than ``warmup`` iVAE updates have been made before the
+    current fit, :class:`Standardiser` from then on (both fitted on every :meth:`fit`)."""
+
+    def __init__(self, n_columns: int, n_knots: int, warmup: int) -> None:
+        self.rank_gauss = RankGauss(n_columns, n_knots)
+        self.standardiser = Standardiser(n_columns)
+        self.warmup = warmup
+        self.standardising = warmup == 0
+
+    def fit(self, values: np.ndarray, inv_updates: int = 0) -> None:
+        self.rank_gauss.fit(values)
+        self.standardiser.fit(values)
+        self.standardising = inv_updates >= self.warmup
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        return (self.standardiser if self.standardising else self.rank_gauss)(x)
+
+    def state_dict(self) -> dict:
+        return {"rank_gauss": self.rank_gauss.state_dict(),
+                "standardiser": self.standardiser.state_dict(),
+                "standardising": self.standardising}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.rank_gauss.load_state_dict(state["rank_gauss"])
+        self.standardiser.load_state_dict(state["standardiser"])
+        self.standardising = bool(state["standardising"])
 
 
-def make_normaliser(kind: str, n_columns: int, n_knots: int) -> Standardiser | RankGauss:
-    """The normaliser named ``kind`` (one of :data:`NORMALISATIONS`)."""
+Normaliser = Standardiser | RankGauss | RankGaussThenStandardise
+NORMALISATIONS = ("rank_gauss_then_standardise", "standardise", "rank_gauss")
+
+
+def make_normaliser(kind: str, n_columns: int, n_knots: int, warmup: int = 0) -> Normaliser:
+    """The normaliser named ``kind`` (one of :data:`NORMALISATIONS`); ``warmup``: iVAE updates
+    on the rank-Gauss map before ``rank_gauss_then_standardise`` switches."""
     if kind == "standardise":
         return Standardiser(n_columns)
     if kind == "rank_gauss":
         return RankGauss(n_columns, n_knots)
+    if kind == "rank_gauss_then_standardise":
+        return RankGaussThenStandardise(n_columns, n_knots, warmup)
     raise ValueError(f"unknown r_tilde normalisation {kind!r}; expected one of {NORMALISATIONS}")
