@@ -3,7 +3,8 @@
 The iVAE identifies the latent only up to a monotone transform (Prop. 2.1), so any strictly
 increasing ``h_n`` keeps what it can recover; it changes what its Gaussian decoder finds easy:
 
-* ``Standardiser``: ``(r_tilde - mean) / std``. Keeps the mixture's shape (best at N=3).
+* ``Standardiser``: ``(r_tilde - mean) / std``. Keeps the mixture's shape (better than
+  rank-Gauss at N=3).
 * ``RankGauss``: through the empirical CDF onto N(0, 1). Phi_trans's ``r_tilde`` is heavy-tailed
   on Predator-Prey: rare collisions sit ~20 standard deviations above the bulk, whose spread (the
   distance term, which carries most of the ranking) is then ~0.05 standard deviations -- below
