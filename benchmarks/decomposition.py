@@ -121,6 +121,11 @@ def main() -> None:
                          "calibration note; flee: the env's default scripted prey)")
     ap.add_argument("--next-obs", default="both", choices=("both", "on", "off"),
                     help="use_next_obs settings of the section-3 rows")
+    ap.add_argument("--budget", default=None, metavar="EPISODES/TRANS/INV",
+                    help="replace the section-3 plan's training episodes and Phi_trans/Phi_inv "
+                         "updates for every N of --agents (before --scale), e.g. 40000/5000/1500")
+    ap.add_argument("--seed", type=int, default=0, help="CASTModel seed of the section-3 rows "
+                    "(the data seeds stay fixed)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     s = args.scale
@@ -163,6 +168,8 @@ def main() -> None:
         for n, (episodes, trans, inv, select_every) in plan.items():
             if n not in wanted:
                 continue
+            if args.budget:
+                episodes, trans, inv = (int(v) for v in args.budget.split("/"))
             episodes, trans, inv = int(episodes * s), int(trans * s), int(inv * s)
             for variant in args.variants.split(","):
                 train, test, truth = env_data(episodes, n, variant, args.prey)
@@ -171,7 +178,7 @@ def main() -> None:
                     if "3" not in args.sections:
                         continue
                     cast, cast_l, auroc, r2, agents, secs = fit_and_evaluate(
-                        train, test, truth, trans, inv, use_next_obs=next_obs,
+                        train, test, truth, trans, inv, use_next_obs=next_obs, seed=args.seed,
                         options={"select_every": select_every, **args.decomposer})
                     print(f"| {n} | {variant} | {episodes} | {trans}/{inv} | {next_obs} "
                           f"| {cast:.3f} | {cast_l:.3f} | {auroc:.3f} | {r2:.3f} | {agents} "
