@@ -122,6 +122,7 @@ def main() -> None:
     ap.add_argument("--next-obs", default="both", choices=("both", "on", "off"),
                     help="use_next_obs settings of the section-3 rows")
     ap.add_argument("--budget", default=None, metavar="EPISODES/TRANS/INV",
+                    type=lambda v: tuple(int(x) for x in v.split("/")),
                     help="replace the section-3 plan's training episodes and Phi_trans/Phi_inv "
                          "updates for every N of --agents (before --scale), e.g. 40000/5000/1500")
     ap.add_argument("--seed", type=int, default=0, help="CASTModel seed of the section-3 rows "
@@ -169,7 +170,7 @@ def main() -> None:
             if n not in wanted:
                 continue
             if args.budget:
-                episodes, trans, inv = (int(v) for v in args.budget.split("/"))
+                episodes, trans, inv = args.budget
             episodes, trans, inv = int(episodes * s), int(trans * s), int(inv * s)
             for variant in args.variants.split(","):
                 train, test, truth = env_data(episodes, n, variant, args.prey)
