@@ -97,12 +97,13 @@ def stas_vs_cast(train, test, truth, updates: int, batch_size: int = 128) -> tup
     return rho_c, rho_s, 2 * updates * batch_size / (t1 - t0), updates * batch_size / (t2 - t1)
 
 
-def env_data(episodes: int, n: int, variant: str, prey: str):
-    """(train, test, test truth): uniform-random predators, ``prey`` prey, seeds 0 / 1."""
+def env_data(episodes: int, n: int, variant: str, prey: str, next_obs: bool = True):
+    """(train, test, test truth): uniform-random predators, ``prey`` prey, seeds 0 / 1;
+    ``next_obs`` False leaves the next observations out (half the memory)."""
     train, _ = collect_env_episodes(episodes, seed=0, n_predators=n, variant=variant,
-                                    prey_policy=prey)
+                                    prey_policy=prey, keep_next_obs=next_obs)
     test, truth = collect_env_episodes(500, seed=1, n_predators=n, variant=variant,
-                                       prey_policy=prey)
+                                       prey_policy=prey, keep_next_obs=next_obs)
     return train, test, truth
 
 
@@ -173,7 +174,8 @@ def main() -> None:
                 episodes, trans, inv = args.budget
             episodes, trans, inv = int(episodes * s), int(trans * s), int(inv * s)
             for variant in args.variants.split(","):
-                train, test, truth = env_data(episodes, n, variant, args.prey)
+                wants_next = args.next_obs != "off" or "4" in args.sections
+                train, test, truth = env_data(episodes, n, variant, args.prey, wants_next)
                 settings = {"both": (False, True), "on": (True,), "off": (False,)}[args.next_obs]
                 for next_obs in settings:
                     if "3" not in args.sections:

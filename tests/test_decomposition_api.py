@@ -229,6 +229,54 @@ def test_validation_split_follows_the_episodes_not_their_positions() -> None:
     assert set(later[val4]) <= set(val) and set(later[train4]) == set(train) & set(later)
 
 
+def test_heldout_scores_are_the_same_in_chunks() -> None:
+    """Held-out L_trans and negative ELBO are scored a chunk of episodes at a time (a large
+    buffer's held-out split must not be one forward pass): same value as one pass, the
+    sparsity term counted once."""
+    import torch
+
+    batch, _ = _small()
+    model = _model()
+    model.fit(batch, trans_steps=5, inv_steps=5)
+    val = model._inputs(batch, np.arange(53))
+    one_pass = model._val_trans(val, chunk=10**6)
+    pred = (model._frozen_rt(val) * val.m[..., None]).sum(dim=(1, 2))
+    assert one_pass == pytest.approx(float(((val.q - pred) ** 2).mean()), rel=1e-5)
+    assert model._val_trans(val, chunk=7) == pytest.approx(one_pass, rel=1e-5)
+    rt = model._frozen_rt(val)
+    with torch.no_grad():
+        full = float(model.phi_inv.loss(val, rt, torch.Generator().manual_seed(4)))
+    chunked = model.phi_inv.heldout_loss(val, rt, torch.Generator().manual_seed(4), chunk=7)
+    assert chunked == pytest.approx(full, rel=1e-5)
+    assert model._val_elbo_fn(val, chunk=7)(None) == pytest.approx(
+        model._val_elbo_fn(val, chunk=10**6)(None), rel=1e-5)
+
+
+def test_observation_statistics_are_exact_and_chunked(monkeypatch) -> None:
+    """The running observation statistics equal the real steps' mean / std, and updating
+    them never copies the whole buffer (at N=15 a float64 copy of 40k episodes is ~9 GB)."""
+    import tracemalloc
+
+    from cast_rllib.decomposition import base
+
+    monkeypatch.setattr(base, "STATS_CHUNK", 64)  # episodes per update (default 1024)
+
+    batch, _ = synthetic_batch(6000, horizon=8, n_agents=3, obs_dim=16, seed=2)
+    lengths = np.random.default_rng(0).integers(3, 9, size=batch.n_episodes)
+    batch = TrajectoryBatch(obs=batch.obs, actions=batch.actions,
+                            episode_return=batch.episode_return,
+                            mask=np.arange(8)[None, :] < lengths[:, None])
+    model = CASTModel(CASTConfig(obs_dim=16, n_actions=5, n_agents=3))
+    tracemalloc.start()
+    model._update_statistics(batch)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 0.25 * batch.obs.nbytes  # a whole-buffer copy alone would be 1x (f64: 2x)
+    real = batch.obs[batch.mask].reshape(-1, 16).astype(np.float64)
+    np.testing.assert_allclose(model.obs_stats.mean, real.mean(axis=0), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(model.obs_stats.std(0.0), real.std(axis=0), rtol=1e-9)
+
+
 def test_metrics_on_known_values() -> None:
     rng = np.random.default_rng(0)
     true = rng.normal(size=(20, 5, 3))
@@ -257,6 +305,10 @@ def test_env_loader_matches_env_truth() -> None:
     mask = predator_prey_truth_mask(3, 1, 2)
     assert mask.shape == (3, 16) and mask[:, 12:14].all() and mask.sum() == 6
     np.testing.assert_array_equal(truth.causal_mask, mask)
+    lean, _ = collect_env_episodes(6, seed=0, n_predators=3, variant="nonlinear",
+                                   keep_next_obs=False)
+    assert lean.next_obs is None
+    np.testing.assert_array_equal(lean.obs, batch.obs)
 
 
 def test_decomposition_does_not_import_ray() -> None:

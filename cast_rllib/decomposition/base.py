@@ -20,7 +20,8 @@ import torch
 from cast_rllib.decomposition.batch import TrajectoryBatch
 from cast_rllib.decomposition.normalization import RunningMoments
 
-INFERENCE_CHUNK = 1024  # episodes per forward pass at inference
+INFERENCE_CHUNK = 1024  # episodes per forward pass at inference and held-out scoring
+STATS_CHUNK = 1024  # episodes per update of the observation statistics
 
 
 class Inputs:
@@ -30,6 +31,16 @@ class Inputs:
     def __init__(self, x: torch.Tensor, a: torch.Tensor, e: torch.Tensor, m: torch.Tensor,
                  q: torch.Tensor) -> None:
         self.x, self.a, self.e, self.m, self.q = x, a, e, m, q
+
+    @property
+    def n_episodes(self) -> int:
+        return int(self.m.shape[0])
+
+    def chunks(self, size: int) -> Iterator["Inputs"]:
+        """Consecutive views of at most ``size`` episodes (no copies), in order."""
+        for start in range(0, self.n_episodes, size):
+            sl = slice(start, start + size)
+            yield Inputs(self.x[sl], self.a[sl], self.e[sl], self.m[sl], self.q[sl])
 
 
 class DecomposerBase:
@@ -80,7 +91,13 @@ class DecomposerBase:
             raise ValueError("next_obs: required by CASTConfig.use_next_obs=True, but missing")
 
     def _update_statistics(self, batch: TrajectoryBatch) -> None:
-        self.obs_stats.update(batch.obs[batch.mask].reshape(-1, self.config.obs_dim))
+        """Running statistics of the real steps' observations, Q and episode lengths; the
+        observations are added ``STATS_CHUNK`` episodes at a time, so the peak extra memory
+        does not grow with the buffer (a whole-buffer float64 copy of N=15 episodes is
+        several times the buffer's size)."""
+        for start in range(0, batch.n_episodes, STATS_CHUNK):
+            sl = slice(start, start + STATS_CHUNK)
+            self.obs_stats.update(batch.obs[sl][batch.mask[sl]].reshape(-1, self.config.obs_dim))
         self.q_stats.update(batch.episode_return[:, None])
         self.steps_stats.update((batch.lengths * self.config.n_agents)[:, None])
 

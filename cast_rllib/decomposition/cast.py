@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from cast_rllib.decomposition.base import DecomposerBase, Inputs
+from cast_rllib.decomposition.base import INFERENCE_CHUNK, DecomposerBase, Inputs
 from cast_rllib.decomposition.batch import TrajectoryBatch
 from cast_rllib.decomposition.config import CASTConfig
 from cast_rllib.decomposition.ivae import PhiInv
@@ -132,12 +132,9 @@ class CASTModel(DecomposerBase):
                    steps: int) -> dict[str, float]:
         """Phi_trans updates on L_trans (Sec. 2.3), keeping the best held-out state."""
         trans = self.phi_trans
-
-        def loss_fn(inp: Inputs) -> torch.Tensor:
-            return ((inp.q - (self._rt(inp) * inp.m[..., None]).sum(dim=(1, 2))) ** 2).mean()
-
         loss, best = self._train_selected(
-            batch, train_idx, val, steps, loss_fn, self.opt_trans, self._val_trans,
+            batch, train_idx, val, steps, lambda inp: self._return_errors(inp).mean(),
+            self.opt_trans, self._val_trans,
             lambda: copy.deepcopy(trans.state_dict()), trans.load_state_dict)
         self.trans_updates += steps
         return {"loss_trans": loss, "val_loss_trans": best}
@@ -180,24 +177,26 @@ class CASTModel(DecomposerBase):
         return loss, best[0]
 
     # ============================================================ selection
-    def _val_trans(self, val: Inputs | None) -> float:
+    def _val_trans(self, val: Inputs | None, chunk: int = INFERENCE_CHUNK) -> float:
+        """Held-out L_trans, ``chunk`` episodes per forward pass."""
         if val is None:
             return float("inf")
         with torch.no_grad():
-            pred = (self._rt(val) * val.m[..., None]).sum(dim=(1, 2))
-            return float(((val.q - pred) ** 2).mean())
+            total = sum(float(self._return_errors(part).sum()) for part in val.chunks(chunk))
+            return total / val.n_episodes
 
-    def _val_elbo_fn(self, val: Inputs | None):
-        """Held-out negative ELBO of the current Phi_inv; Phi_trans is frozen during the iVAE
-        updates, so its output on the held-out split is computed once per fit."""
+    def _val_elbo_fn(self, val: Inputs | None, chunk: int = INFERENCE_CHUNK):
+        """Held-out negative ELBO of the current Phi_inv (:meth:`PhiInv.heldout_loss`);
+        Phi_trans is frozen during the iVAE updates, so its output on the held-out split is
+        computed once per fit."""
         if val is None or self.trans_updates == 0:
             return lambda _: float("inf")
         val_rt = self._frozen_rt(val)
 
         def score(_: Inputs | None) -> float:
-            with torch.no_grad():  # the same noise for every candidate of this fit
-                gen = torch.Generator().manual_seed(self.config.seed + 7919 * self.n_fits)
-                return float(self.phi_inv.loss(val, val_rt, gen))
+            # the same noise for every candidate of this fit
+            gen = torch.Generator().manual_seed(self.config.seed + 7919 * self.n_fits)
+            return self.phi_inv.heldout_loss(val, val_rt, gen, chunk)
         return score
 
     def _agent_shift(self) -> np.ndarray:
@@ -211,10 +210,15 @@ class CASTModel(DecomposerBase):
         """Phi_trans's raw output ``[B, T, N]`` (units of std(Q), before shift and baseline)."""
         return self.phi_trans(inp.x, inp.a, inp.e)
 
+    def _return_errors(self, inp: Inputs) -> torch.Tensor:
+        """Per episode ``(Q - sum_t sum_n Phi_trans)^2`` (the terms of L_trans, Sec. 2.3)."""
+        return (inp.q - (self._rt(inp) * inp.m[..., None]).sum(dim=(1, 2))) ** 2
+
     def _frozen_rt(self, inp: Inputs) -> torch.Tensor:
-        """``_rt`` with gradients stopped (the iVAE's input and target, Eq. 5)."""
+        """``_rt`` with gradients stopped (the iVAE's input and target, Eq. 5), computed
+        ``INFERENCE_CHUNK`` episodes at a time."""
         with torch.no_grad():
-            return self._rt(inp)
+            return torch.cat([self._rt(part) for part in inp.chunks(INFERENCE_CHUNK)])
 
     def _update_rt_statistics(self, batch: TrajectoryBatch, idx: np.ndarray) -> None:
         """Per-agent mean of r_tilde (``align_agents``) and Phi_inv's normaliser, on a sample

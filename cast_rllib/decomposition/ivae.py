@@ -47,9 +47,10 @@ class PhiInv:
         """``h(r_tilde)``: the encoder's input and the decoder's reconstruction target."""
         return self.normaliser(rt) * inp.m[..., None]
 
-    def step_nll(self, inp: Inputs, rt: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+    def step_nll(self, inp: Inputs, rt: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
         """Per step ``[B, T]``: reconstruction NLL of ``h(r_tilde)`` + KL(encoder || prior),
-        summed over agents, with a reparameterised latent sample (Eq. 5 without sparsity)."""
+        summed over agents, with the reparameterised latent ``mu + sigma * eps`` (``eps``
+        standard normal ``[B, T, N]``; Eq. 5 without sparsity)."""
         c, nets = self.config, self.nets
         target = self.target(rt, inp)
         ctx = nets.masked_context(inp.x, inp.a, inp.e, torch.sigmoid(nets.phi_cau))
@@ -57,15 +58,32 @@ class PhiInv:
         mu_q, lv_q = nets.encoder(ctx, target)
         lv_p = lv_p.clamp(c.min_logvar, c.max_logvar)
         lv_q = lv_q.clamp(c.min_logvar, c.max_logvar)
-        z = mu_q + torch.exp(0.5 * lv_q) * torch.randn(mu_q.shape, generator=gen)
+        z = mu_q + torch.exp(0.5 * lv_q) * eps
         dec_lv = nets.decoder_logvar.clamp(c.min_logvar, c.max_logvar)
         nll = gaussian_nll(target, nets.decoder(z), dec_lv).sum(-1)
         return nll + gaussian_kl(mu_q, lv_q, mu_p, lv_p).sum(-1)
 
+    def _sparsity(self) -> torch.Tensor:
+        """The lambda * sum C term of Eq. 5."""
+        return self.config.sparsity_lambda * torch.sigmoid(self.nets.phi_cau).sum()
+
     def loss(self, inp: Inputs, rt: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
         """Eq. 5: negative ELBO per real step + lambda * sum C."""
-        per_step = (self.step_nll(inp, rt, gen) * inp.m).sum() / inp.m.sum()
-        return per_step + self.config.sparsity_lambda * torch.sigmoid(self.nets.phi_cau).sum()
+        eps = torch.randn(rt.shape, generator=gen)
+        per_step = (self.step_nll(inp, rt, eps) * inp.m).sum() / inp.m.sum()
+        return per_step + self._sparsity()
+
+    def heldout_loss(self, inp: Inputs, rt: torch.Tensor, gen: torch.Generator,
+                     chunk: int) -> float:
+        """:meth:`loss` without gradients, ``chunk`` episodes per forward pass: the same value
+        (same noise: it is drawn for all episodes at once) at a peak memory that does not grow
+        with the held-out split."""
+        with torch.no_grad():
+            eps = torch.randn(rt.shape, generator=gen)
+            total = sum(float((self.step_nll(part, rt[s:s + chunk], eps[s:s + chunk])
+                               * part.m).sum())
+                        for s, part in zip(range(0, inp.n_episodes, chunk), inp.chunks(chunk)))
+            return total / float(inp.m.sum()) + float(self._sparsity())
 
     # ------------------------------------------------------------ inference
     def causal_mask(self, hard: bool) -> np.ndarray:

@@ -102,12 +102,14 @@ def predator_prey_truth_mask(n_predators: int, n_prey: int, n_landmarks: int,
 
 def collect_env_episodes(n_episodes: int, seed: int = 0,
                          policy: Callable[[dict[str, np.ndarray]], dict[str, int]] | None = None,
+                         keep_next_obs: bool = True,
                          **env_kwargs) -> tuple[TrajectoryBatch, GroundTruth]:
     """Roll out ``PredatorPreyEnv(**env_kwargs)`` (episodic reward) for ``n_episodes``.
 
     ``policy(obs_dict) -> action_dict``; default: uniform random predators. The batch holds
-    observations, actions, next observations and Q from the env's *rewards*; the ground truth
-    comes from the infos, for evaluation only.
+    observations, actions, next observations (unless ``keep_next_obs`` is False: they double
+    the memory, and only ``CASTConfig.use_next_obs`` reads them) and Q from the env's
+    *rewards*; the ground truth comes from the infos, for evaluation only.
     """
     from cast_rllib.envs import PredatorPreyEnv
 
@@ -116,7 +118,7 @@ def collect_env_episodes(n_episodes: int, seed: int = 0,
     agents = env.possible_agents
     n, t_max, d = len(agents), env.max_steps, env.observation_space(agents[0]).shape[0]
     obs = np.zeros((n_episodes, t_max, n, d), dtype=np.float32)
-    next_obs = np.zeros_like(obs)
+    next_obs = np.zeros_like(obs) if keep_next_obs else None
     actions = np.zeros((n_episodes, t_max, n), dtype=np.int64)
     truth = {k: np.zeros((n_episodes, t_max, n)) for k in ("individual", "transformed", "catches")}
     q = np.zeros(n_episodes, dtype=np.float32)
@@ -129,7 +131,8 @@ def collect_env_episodes(n_episodes: int, seed: int = 0,
                 act = dict(zip(agents, rng.integers(0, 5, n).tolist()))
             o2, rew, _, _, info = env.step(act)
             obs[b, t] = [o[a] for a in agents]
-            next_obs[b, t] = [o2[a] for a in agents]
+            if next_obs is not None:
+                next_obs[b, t] = [o2[a] for a in agents]
             actions[b, t] = [act[a] for a in agents]
             for key, name in (("individual", "individual_reward"),
                               ("transformed", "transformed_reward"), ("catches", "catches")):
