@@ -252,6 +252,22 @@ def test_heldout_scores_are_the_same_in_chunks() -> None:
         model._val_elbo_fn(val, chunk=10**6)(None), rel=1e-5)
 
 
+def test_trans_zero_init_starts_at_the_baseline_and_trains() -> None:
+    """``trans_zero_init``: the first held-out L_trans is that of predicting Q by its running
+    per-agent-step baseline (about 1 in units of std(Q)), far below the default init's; the
+    network still learns (its output varies after a fit)."""
+    batch, _ = _small()
+    losses = {}
+    for zero in (False, True):
+        model = _model(trans_zero_init=zero)
+        model._update_statistics(batch)
+        losses[zero] = model._val_trans(model._inputs(batch, np.arange(batch.n_episodes)))
+    assert losses[True] == pytest.approx(1.0, abs=0.3) and losses[False] > 3 * losses[True]
+    model = _model(trans_zero_init=True)
+    model.fit(batch, trans_steps=20, inv_steps=5)
+    assert model.transformed_rewards(batch)[batch.mask].std() > 1e-3
+
+
 def test_observation_statistics_are_exact_and_chunked(monkeypatch) -> None:
     """The running observation statistics equal the real steps' mean / std, and updating
     them never copies the whole buffer (at N=15 a float64 copy of 40k episodes is ~9 GB)."""

@@ -50,7 +50,8 @@ class CASTModel(DecomposerBase):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(c.seed)
             self.phi_trans = TransNetwork(feat_dim, c.n_actions, c.n_agents,
-                                          hidden=c.trans_hidden, slope=c.leaky_relu_slope)
+                                          hidden=c.trans_hidden, slope=c.leaky_relu_slope,
+                                          zero_output=c.trans_zero_init)
             self.phi_inv = PhiInv(c, feat_dim, c.rt_normalisation)
         self.opt_trans = torch.optim.Adam(self.phi_trans.parameters(), lr=c.lr_trans)
         self.rt_mean = np.zeros(c.n_agents)

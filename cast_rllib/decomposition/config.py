@@ -36,6 +36,11 @@ class CASTConfig:
     encoder_hidden: tuple[int, ...] = (128, 64, 64)  # phi_enc: FC128-FC64-FC64-FC1 (+ log-var)
     decoder_hidden: tuple[int, ...] = (64, 64)  # phi_g: FC64-FC64-FCN
     leaky_relu_slope: float = 0.01  # ours: torch's default slope
+    # Ours: start Phi_trans's output layer at 0, so its first prediction of Q is the baseline
+    # (L_trans = 1 in units of std(Q)). With torch's default init, the sum over the episode's
+    # agent-steps of a random network starts L_trans at ~30-100 (N=3, 6) and ~200 (N=15)
+    # (benchmarks/README.md 3i). Off by default: the N=3 / N=6 figures were measured without it.
+    trans_zero_init: bool = False
 
     # --- optimisation (Table A3 / Appendix I.4) ---
     # Table A3 says 5e-4 (the I.4 text 1e-4); ours 1e-3: at batch 128 on N=3 random-policy

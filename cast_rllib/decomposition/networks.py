@@ -34,13 +34,16 @@ class TransNetwork(nn.Module):
 
     Per agent-step inputs (built by the model): ``x`` = standardised observation features
     (``D`` or ``2D`` with the next observation), ``a`` = one-hot action, ``e`` = one-hot agent
-    index.
+    index. ``zero_output``: the output layer starts at 0 (so does the first prediction).
     """
 
     def __init__(self, feat_dim: int, n_actions: int, n_agents: int, *,
-                 hidden: tuple[int, ...], slope: float) -> None:
+                 hidden: tuple[int, ...], slope: float, zero_output: bool = False) -> None:
         super().__init__()
         self.net = mlp(feat_dim + n_actions + n_agents, hidden, 1, slope)
+        if zero_output:
+            nn.init.zeros_(self.net[-1].weight)
+            nn.init.zeros_(self.net[-1].bias)
 
     def forward(self, x: torch.Tensor, a: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
         """``[..., N, F]`` inputs -> ``[..., N]``."""
