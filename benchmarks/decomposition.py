@@ -174,8 +174,8 @@ def main() -> None:
             if args.budget:
                 episodes, trans, inv = args.budget
             episodes, trans, inv = int(episodes * s), int(trans * s), int(inv * s)
+            wants_next = args.next_obs != "off" or "4" in args.sections
             for variant in args.variants.split(","):
-                wants_next = args.next_obs != "off" or "4" in args.sections
                 train, test, truth = env_data(episodes, n, variant, args.prey, wants_next)
                 settings = {"both": (False, True), "on": (True,), "off": (False,)}[args.next_obs]
                 for next_obs in settings:

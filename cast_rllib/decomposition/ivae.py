@@ -80,9 +80,9 @@ class PhiInv:
         with the held-out split."""
         with torch.no_grad():
             eps = torch.randn(rt.shape, generator=gen)
-            total = sum(float((self.step_nll(part, rt[s:s + chunk], eps[s:s + chunk])
-                               * part.m).sum())
-                        for s, part in zip(range(0, inp.n_episodes, chunk), inp.chunks(chunk)))
+            total = sum(float((self.step_nll(part, part_rt, part_eps) * part.m).sum())
+                        for part, part_rt, part_eps in zip(inp.chunks(chunk), rt.split(chunk),
+                                                           eps.split(chunk)))
             return total / float(inp.m.sum()) + float(self._sparsity())
 
     # ------------------------------------------------------------ inference
