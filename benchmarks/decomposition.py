@@ -5,7 +5,9 @@
 3. Random-policy Predator-Prey episodes (uniform random predators; ``--prey random`` as in the
    calibration note, or the env's default ``flee``), N = 3/6/15, linear and nonlinear, with and
    without ``use_next_obs``: pooled |Spearman| on held-out episodes of CAST (latent r) and CAST-L
-   (Phi_trans's r_tilde) against the true individual reward, and the causal-mask AUROC.
+   (Phi_trans's r_tilde) against the true individual reward, and the causal-mask AUROC; beside
+   them the |Spearman| of the *true* transformed reward g(r)_n (the most CAST-L can reach: a
+   perfect Phi_trans; CAST can reach 1).
 4. N=3 nonlinear: Spearman vs number of training episodes.
 5. STAS beside CAST on the same data and budget (synthetic and N=3 env episodes), and the fit
    throughput ratio CAST / STAS.
@@ -158,8 +160,8 @@ def main() -> None:
         print(f"\n## 3. Random-policy Predator-Prey episodes, {args.prey} prey (held-out 500 "
               "episodes, batch 128)\n")
         print("| N | variant | train episodes | updates trans/inv | next obs | CAST | CAST-L "
-              "| mask AUROC | Phi_trans R^2 | CAST per agent (signed) | fit s |\n"
-              "|---|---|---|---|---|---|---|---|---|---|---|")
+              "| true r_tilde | mask AUROC | Phi_trans R^2 | CAST per agent (signed) | fit s |\n"
+              "|---|---|---|---|---|---|---|---|---|---|---|---|")
         # N=3 is the calibration note's full budget (14k episodes, 8k Phi_trans / 3k Phi_inv
         # updates, ~20 min on one core). N=6: the smallest budget run here where Phi_trans
         # explains Q (held-out R^2 0.52, 0.83 with next obs; 5k episodes 2k/1k updates gave
@@ -178,6 +180,7 @@ def main() -> None:
             for variant in args.variants.split(","):
                 train, test, truth = env_data(episodes, n, variant, args.prey, wants_next)
                 settings = {"both": (False, True), "on": (True,), "off": (False,)}[args.next_obs]
+                ceiling = abs(spearman(truth.transformed, truth.individual, test.mask))
                 for next_obs in settings:
                     if "3" not in args.sections:
                         continue
@@ -185,8 +188,8 @@ def main() -> None:
                         train, test, truth, trans, inv, use_next_obs=next_obs, seed=args.seed,
                         options={"select_every": select_every, **args.decomposer})
                     print(f"| {n} | {variant} | {episodes} | {trans}/{inv} | {next_obs} "
-                          f"| {cast:.3f} | {cast_l:.3f} | {auroc:.3f} | {r2:.3f} | {agents} "
-                          f"| {secs:.0f} |", flush=True)
+                          f"| {cast:.3f} | {cast_l:.3f} | {ceiling:.3f} | {auroc:.3f} | {r2:.3f} "
+                          f"| {agents} | {secs:.0f} |", flush=True)
                 if n == 3 and variant == "nonlinear" and "4" in args.sections:
                     print("\n## 4. N=3 nonlinear, next obs: Spearman vs training episodes\n")
                     print("| episodes | CAST | CAST-L | mask AUROC | CAST per agent |\n"
