@@ -254,8 +254,9 @@ def test_heldout_scores_are_the_same_in_chunks() -> None:
 
 def test_trans_zero_init_starts_at_the_baseline_and_trains() -> None:
     """``trans_zero_init``: the first held-out L_trans is that of predicting Q by its running
-    per-agent-step baseline (about 1 in units of std(Q)), far below the default init's; the
-    network still learns (its output varies after a fit)."""
+    per-agent-step baseline (about 1 in units of std(Q)), far below that of torch's default
+    init (``trans_zero_init=False``); the network still learns (its output varies after a
+    fit)."""
     batch, _ = _small()
     losses = {}
     for zero in (False, True):

@@ -39,8 +39,10 @@ class CASTConfig:
     # Ours: start Phi_trans's output layer at 0, so its first prediction of Q is the baseline
     # (L_trans = 1 in units of std(Q)). With torch's default init, the sum over the episode's
     # agent-steps of a random network starts L_trans at ~30-100 (N=3, 6) and ~200 (N=15)
-    # (benchmarks/README.md 3i). Off by default: the N=3 / N=6 figures were measured without it.
-    trans_zero_init: bool = False
+    # (benchmarks/README.md 3i). On by default since session 11 (3j): Phi_trans's held-out R^2
+    # of Q rose at N=3 (nonlinear 0.76 -> 0.87) and at N=6 on all four model seeds (0.54-0.68
+    # -> 0.84-0.86), and CAST's seed-3 failure at N=6 (0.33) went away.
+    trans_zero_init: bool = True
 
     # --- optimisation (Table A3 / Appendix I.4) ---
     # Table A3 says 5e-4 (the I.4 text 1e-4); ours 1e-3: at batch 128 on N=3 random-policy
