@@ -21,7 +21,7 @@ import torch
 
 from cast_rllib.decomposition import CASTConfig, CASTModel
 from cast_rllib.decomposition.metrics import return_r2, spearman
-from cast_rllib.decomposition.synthetic import collect_env_episodes
+from decomposition import env_data  # benchmarks/decomposition.py: the same data as section 3
 
 
 def main() -> None:
@@ -36,10 +36,8 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     n = args.agents
-    data = {"n_predators": n, "variant": args.variant, "prey_policy": "random",
-            "keep_next_obs": bool(args.config.get("use_next_obs", False))}
-    train, _ = collect_env_episodes(args.episodes, seed=0, **data)
-    test, truth = collect_env_episodes(500, seed=1, **data)
+    train, test, truth = env_data(args.episodes, n, args.variant, "random",
+                                  bool(args.config.get("use_next_obs", False)))
     seen = train.select(np.arange(min(1000, args.episodes)))
     model = CASTModel(CASTConfig(obs_dim=train.obs_dim, n_actions=5, n_agents=n,
                                  batch_size=args.batch_size, **args.config))
