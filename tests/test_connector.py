@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import copy
+import os
+import signal
+import subprocess
+import sys
+import time
 
 import numpy as np
 import pytest
@@ -236,6 +241,47 @@ def test_background_fit_equals_an_in_process_fit() -> None:
     assert info == expected and seconds > 0
     np.testing.assert_array_equal(fitted.redistribute(batch), model.redistribute(batch))
     assert fitted.trans_updates == model.trans_updates == 3
+
+
+_PARENT_SCRIPT = """
+import os, time
+from cast_rllib.connectors import background_fit
+print(background_fit.executor().submit(os.getpid).result(), flush=True)
+time.sleep(600)
+"""
+
+
+def _alive(pid: int) -> bool:
+    if os.path.isdir("/proc/self"):  # Linux: a zombie (unreaped by a container's init) is gone
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+        except FileNotFoundError:
+            return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def test_fit_worker_exits_when_its_parent_is_killed() -> None:
+    """A trial killed with SIGKILL runs no atexit: its fit worker must not stay as an orphan."""
+    parent = subprocess.Popen([sys.executable, "-c", _PARENT_SCRIPT], stdout=subprocess.PIPE,
+                              text=True)
+    try:
+        worker = int(parent.stdout.readline())
+        assert worker != parent.pid and _alive(worker)
+    finally:
+        parent.kill()
+        parent.wait()
+    deadline = time.monotonic() + 60  # the worker polls every second; generous for a slow CI
+    while _alive(worker) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    alive = _alive(worker)
+    if alive:
+        os.kill(worker, signal.SIGKILL)
+    assert not alive, f"fit worker {worker} outlived its killed parent {parent.pid}"
 
 
 def test_buffer_snapshot_is_a_compact_independent_copy() -> None:
