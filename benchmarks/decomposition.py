@@ -52,20 +52,21 @@ def fit_throughput(n_agents: int, batch_size: int = 512, steps: int = 10) -> tup
 
 
 def evaluate(model: CASTModel, test: TrajectoryBatch, truth) -> tuple[float, float, float,
-                                                                    float, str]:
-    """(CAST |rho|, CAST-L |rho|, mask AUROC, Phi_trans's held-out R^2 of Q, signed per-agent
-    CAST rho), each output computed once.
+                                                                    float, float, str]:
+    """(CAST |rho| with phi_enc, with phi_f, CAST-L |rho|, mask AUROC, Phi_trans's held-out
+    R^2 of Q, signed per-agent CAST rho), each output computed once.
 
     The R^2 of Q explained by sum_t sum_n r_tilde is label-free; the signed per-agent Spearman
     shows an inconsistent latent orientation across agents (mixed signs), which the pooled
     figure cannot tell from no signal."""
     r, r_tilde = model.individual_rewards(test), model.transformed_rewards(test)
     cast = abs(spearman(r, truth.individual, test.mask))
+    cast_f = abs(spearman(model.individual_rewards(test, "phi_f"), truth.individual, test.mask))
     cast_l = abs(spearman(r_tilde, truth.individual, test.mask))
     auroc = causal_mask_auroc(model.causal_mask(hard=False), truth.causal_mask)
     r2 = return_r2(r_tilde, test.episode_return, test.mask)
     rho = spearman(r, truth.individual, test.mask, per_agent=True)
-    return cast, cast_l, auroc, r2, "/".join(f"{v:+.2f}" for v in rho)
+    return cast, cast_f, cast_l, auroc, r2, "/".join(f"{v:+.2f}" for v in rho)
 
 
 def fit_and_evaluate(train, test, truth, trans_steps: int, inv_steps: int, chunks: int = 4,
@@ -145,7 +146,8 @@ def main() -> None:
 
     if "2" in args.sections:
         print("\n## 2. Synthetic nonlinear mixture (N=3, D=8, T=10, 3000 episodes, batch 128)\n")
-        print("| updates (trans = inv) | CAST | CAST-L | mask AUROC |\n|---|---|---|---|")
+        print("| updates (trans = inv) | CAST | CAST phi_f | CAST-L | mask AUROC |\n"
+              "|---|---|---|---|---|")
         train, _ = synthetic_batch(3000, horizon=10, mixture="nonlinear", seed=0)
         test, truth = synthetic_batch(500, horizon=10, mixture="nonlinear", seed=1)
         model = CASTModel(CASTConfig(obs_dim=8, n_actions=5, n_agents=3, batch_size=128))
@@ -153,15 +155,16 @@ def main() -> None:
         for target in (100, 250, 500, 1000, 2000):
             model.fit(train, trans_steps=target - done, inv_steps=target - done)
             done = target
-            cast, cast_l, auroc, *_ = evaluate(model, test, truth)
-            print(f"| {target} | {cast:.3f} | {cast_l:.3f} | {auroc:.3f} |", flush=True)
+            cast, cast_f, cast_l, auroc, *_ = evaluate(model, test, truth)
+            print(f"| {target} | {cast:.3f} | {cast_f:.3f} | {cast_l:.3f} | {auroc:.3f} |",
+                  flush=True)
 
     if "3" in args.sections or "4" in args.sections:
         print(f"\n## 3. Random-policy Predator-Prey episodes, {args.prey} prey (held-out 500 "
               "episodes, batch 128)\n")
-        print("| N | variant | train episodes | updates trans/inv | next obs | CAST | CAST-L "
-              "| true r_tilde | mask AUROC | Phi_trans R^2 | CAST per agent (signed) | fit s |\n"
-              "|---|---|---|---|---|---|---|---|---|---|---|---|")
+        print("| N | variant | train episodes | updates trans/inv | next obs | CAST | CAST phi_f "
+              "| CAST-L | true r_tilde | mask AUROC | Phi_trans R^2 | CAST per agent (signed) "
+              "| fit s |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|")
         # N=3 is the calibration note's full budget (14k episodes, 8k Phi_trans / 3k Phi_inv
         # updates, ~20 min on one core). N=6: the smallest budget run here where Phi_trans
         # explains Q (held-out R^2 0.52, 0.83 with next obs; 5k episodes 2k/1k updates gave
@@ -185,11 +188,11 @@ def main() -> None:
                 for next_obs in settings:
                     if "3" not in args.sections:
                         continue
-                    cast, cast_l, auroc, r2, agents, secs = fit_and_evaluate(
+                    cast, cast_f, cast_l, auroc, r2, agents, secs = fit_and_evaluate(
                         train, test, truth, trans, inv, use_next_obs=next_obs, seed=args.seed,
                         options={"select_every": select_every, **args.decomposer})
                     print(f"| {n} | {variant} | {episodes} | {trans}/{inv} | {next_obs} "
-                          f"| {cast:.3f} | {cast_l:.3f} | {ceiling:.3f} | {auroc:.3f} | {r2:.3f} "
+                          f"| {cast:.3f} | {cast_f:.3f} | {cast_l:.3f} | {ceiling:.3f} | {auroc:.3f} | {r2:.3f} "
                           f"| {agents} | {secs:.0f} |", flush=True)
                 if n == 3 and variant == "nonlinear" and "4" in args.sections:
                     print("\n## 4. N=3 nonlinear, next obs: Spearman vs training episodes\n")
@@ -197,7 +200,7 @@ def main() -> None:
                           "|---|---|---|---|---|")
                     for k in (3000, 7000):
                         k = int(k * s)
-                        cast, cast_l, auroc, _, agents, _ = fit_and_evaluate(
+                        cast, _, cast_l, auroc, _, agents, _ = fit_and_evaluate(
                             train.select(np.arange(k)), test, truth, trans, inv, use_next_obs=True,
                             options=args.decomposer)
                         print(f"| {k} | {cast:.3f} | {cast_l:.3f} | {auroc:.3f} | {agents} |",

@@ -25,7 +25,7 @@ def _model(**kw) -> CASTModel:
 
 def _outputs(model, batch):
     return (model.transformed_rewards(batch), model.individual_rewards(batch),
-            model.causal_mask(hard=False))
+            model.individual_rewards(batch, "phi_f"), model.causal_mask(hard=False))
 
 
 def test_protocol() -> None:
@@ -147,12 +147,30 @@ def test_model_rejects_incompatible_batches() -> None:
         model.individual_rewards(TrajectoryBatch(**_arrays(n=2)))
     with pytest.raises(ValueError, match="TrajectoryBatch"):
         model.fit({"obs": 1})
+    with pytest.raises(ValueError, match="network must be one of"):
+        model.individual_rewards(TrajectoryBatch(**_arrays()), "phi_g")
+
+
+def test_reward_network_picks_the_redistributed_latent_mean() -> None:
+    """``reward_network``: phi_enc's posterior mean (paper) or phi_f's prior mean, each
+    standardised per agent on the fit data; the two differ (the prior reads no r_tilde)."""
+    batch, _ = _small()
+    enc, prior = _model(seed=2), _model(seed=2, reward_network="phi_f")
+    for m in (enc, prior):
+        m.fit(batch, trans_steps=15, inv_steps=15)
+    np.testing.assert_array_equal(enc.redistribute(batch), enc.individual_rewards(batch))
+    r_f = prior.redistribute(batch)
+    np.testing.assert_array_equal(r_f, enc.individual_rewards(batch, "phi_f"))
+    assert not np.allclose(r_f, enc.redistribute(batch), atol=1e-3)
+    np.testing.assert_allclose(r_f.reshape(-1, 3).mean(0), 0.0, atol=0.2)  # fit data = batch
+    np.testing.assert_allclose(r_f.reshape(-1, 3).std(0), 1.0, atol=0.2)
 
 
 @pytest.mark.parametrize("kw, match", [({"sign": 0}, "sign must be"), ({"n_agents": 0}, "n_agents"),
                                        ({"val_fraction": 0.7}, "val_fraction"),
                                        ({"val_max_episodes": 0}, "val_max_episodes"),
-                                       ({"rt_normalisation": "rank"}, "rt_normalisation")])
+                                       ({"rt_normalisation": "rank"}, "rt_normalisation"),
+                                       ({"reward_network": "phi_g"}, "reward_network")])
 def test_bad_config_raises(kw, match) -> None:
     with pytest.raises(ValueError, match=match):
         CASTConfig(**{"obs_dim": 5, "n_actions": 5, "n_agents": 3, **kw})

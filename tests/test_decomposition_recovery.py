@@ -1,7 +1,7 @@
 """CAST recovers individual rewards and the causal structure on synthetic data with known answers.
 
 Each fit is ~1000 + 1000 updates at batch 128 on 3000 episodes (about 40 s on 2 CPUs); the
-thresholds leave a margin under what seed 0 reaches (identity 0.984, nonlinear 0.975, AUROC 1.0).
+thresholds leave a margin under what seed 0 reaches (identity 0.988, nonlinear 0.977, AUROC 1.0).
 """
 
 from __future__ import annotations
@@ -38,6 +38,8 @@ def nonlinear_fit():
 def test_identity_mixture_recovers_individual_rewards(identity_fit) -> None:
     model, test, truth = identity_fit
     assert spearman(model.individual_rewards(test), truth.individual) >= 0.95
+    # the prior's mean (reward_network="phi_f", no r_tilde input) too; seed 0: 0.987
+    assert spearman(model.individual_rewards(test, "phi_f"), truth.individual) >= 0.95
     # Phi_trans alone (CAST-L's reward) also sums to Q in this linear case.
     assert return_r2(model.transformed_rewards(test), test.episode_return) >= 0.9
 
@@ -47,8 +49,9 @@ def test_nonlinear_mixture_recovers_individual_rewards(nonlinear_fit) -> None:
     rho = spearman(model.individual_rewards(test), truth.individual)
     assert rho >= 0.9
     # ... and beats the linear-assignment reading of Phi_trans (CAST-L) on this mixture
-    # (seed 0: 0.975 vs 0.967; the benchmark compares them on env data).
+    # (seed 0: 0.977 vs 0.968; the benchmark compares them on env data).
     assert rho > spearman(model.transformed_rewards(test), truth.individual)
+    assert spearman(model.individual_rewards(test, "phi_f"), truth.individual) >= 0.9  # 0.977
 
 
 @pytest.mark.parametrize("fit", ["identity_fit", "nonlinear_fit"])

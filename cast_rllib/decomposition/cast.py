@@ -32,7 +32,7 @@ import torch
 
 from cast_rllib.decomposition.base import INFERENCE_CHUNK, DecomposerBase, Inputs
 from cast_rllib.decomposition.batch import TrajectoryBatch
-from cast_rllib.decomposition.config import CASTConfig
+from cast_rllib.decomposition.config import LATENT_NETWORKS, CASTConfig
 from cast_rllib.decomposition.ivae import PhiInv
 from cast_rllib.decomposition.networks import TransNetwork
 
@@ -95,10 +95,16 @@ class CASTModel(DecomposerBase):
         shift = torch.as_tensor(self._agent_shift(), dtype=torch.float32)
         return self._map(batch, lambda inp: (self._rt(inp) + shift) * scale + base)
 
-    def individual_rewards(self, batch: TrajectoryBatch) -> np.ndarray:
-        """phi_enc's posterior mean of the individual reward ``r [B, T, N]`` (hard mask A42)."""
+    def individual_rewards(self, batch: TrajectoryBatch, network: str = "phi_enc"
+                           ) -> np.ndarray:
+        """The individual reward ``r [B, T, N]`` as the mean of the latent under the hard mask
+        (Eq. A42): phi_enc's posterior mean (paper Sec. 2.3, the default) or, ``network=
+        "phi_f"``, the prior's mean (which reads no ``r_tilde``; see ``reward_network``)."""
         self._check(batch)
-        return self._map(batch, lambda inp: self.phi_inv.individual_rewards(inp, self._rt(inp)))
+        if network not in LATENT_NETWORKS:
+            raise ValueError(f"network must be one of {LATENT_NETWORKS}, got {network!r}")
+        return self._map(batch, lambda inp: self.phi_inv.individual_rewards(
+            inp, self._rt(inp), network))
 
     def causal_mask(self, hard: bool = True) -> np.ndarray:
         """``C = sigmoid(phi_cau) [N, D]``; ``hard``: entries below the threshold are 0
@@ -106,8 +112,9 @@ class CASTModel(DecomposerBase):
         return self.phi_inv.causal_mask(hard)
 
     def redistribute(self, batch: TrajectoryBatch) -> np.ndarray:
-        """The per-step, per-agent reward used for policy learning (CAST: ``r``)."""
-        return self.individual_rewards(batch)
+        """The per-step, per-agent reward used for policy learning (CAST: ``r`` from
+        ``config.reward_network``)."""
+        return self.individual_rewards(batch, self.config.reward_network)
 
     def state_dict(self) -> dict[str, Any]:
         return {

@@ -9,6 +9,8 @@ from typing import Any
 from cast_rllib.configuration import check_keys
 from cast_rllib.decomposition.rt_normalisation import NORMALISATIONS
 
+LATENT_NETWORKS = ("phi_enc", "phi_f")  # the iVAE networks that give a mean of the latent r_t^n
+
 
 @dataclass
 class CASTConfig:
@@ -96,6 +98,14 @@ class CASTConfig:
     # over agents still explains Q) and every agent's latent is standardised on the fit data,
     # so one agent's rewards are comparable with another's (symmetric-agents convention).
     align_agents: bool = True
+    # Which network's mean of the latent r_t^n is redistributed for policy learning: "phi_enc"
+    # (the encoder, which also reads r_tilde_t; the paper's choice, Sec. 2.3) or "phi_f" (the
+    # prior, ours, which reads only C^n * o_t^n and a_t^n, so Phi_trans's error on r_tilde does
+    # not reach it). On the benchmark rows (benchmarks/README.md 3k) the prior ranked the true
+    # rewards as well or better on 3 of 4 random-policy fits (N=3 nonlinear 0.936 vs 0.921,
+    # linear 0.986 vs 0.982, N=6 nonlinear seed 0 0.790 vs 0.754, seed 1 0.763 vs 0.767): not
+    # enough to leave the paper's choice.
+    reward_network: str = "phi_enc"
 
     def __post_init__(self) -> None:
         for name in ("obs_dim", "n_actions", "n_agents", "batch_size"):
@@ -111,6 +121,9 @@ class CASTConfig:
                 raise ValueError(f"CASTConfig.{name} must be an integer >= 0, got {value!r}")
         if self.sign not in (1, -1):
             raise ValueError(f"CASTConfig.sign must be +1 or -1, got {self.sign!r}")
+        if self.reward_network not in LATENT_NETWORKS:
+            raise ValueError(f"CASTConfig.reward_network must be one of {LATENT_NETWORKS}, "
+                             f"got {self.reward_network!r}")
         if self.rt_normalisation not in NORMALISATIONS:
             raise ValueError(f"CASTConfig.rt_normalisation must be one of {NORMALISATIONS}, "
                              f"got {self.rt_normalisation!r}")

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from cast_rllib.decomposition.base import Inputs
-from cast_rllib.decomposition.config import CASTConfig
+from cast_rllib.decomposition.config import LATENT_NETWORKS, CASTConfig
 from cast_rllib.decomposition.networks import InvNetworks, gaussian_kl, gaussian_nll
 from cast_rllib.decomposition.rt_normalisation import make_normaliser
 
@@ -39,8 +39,9 @@ class PhiInv:
         self.normaliser = make_normaliser(normalisation, c.n_agents, c.rt_knots,
                                           c.rt_warmup_inv_updates)
         self.orientation = np.ones(c.n_agents)
-        self.latent_mean = np.zeros(c.n_agents)
-        self.latent_std = np.ones(c.n_agents)
+        # per network: (mean, std) of its latent means on the fit data (align_agents)
+        self.latent_stats = {net: (np.zeros(c.n_agents), np.ones(c.n_agents))
+                             for net in LATENT_NETWORKS}
 
     # ---------------------------------------------------------------- Eq. 5
     def target(self, rt: torch.Tensor, inp: Inputs) -> torch.Tensor:
@@ -92,30 +93,46 @@ class PhiInv:
             c = torch.sigmoid(self.nets.phi_cau).numpy().astype(np.float64)
         return np.where(c < self.config.mask_threshold, 0.0, c) if hard else c
 
+    def _hard_context(self, inp: Inputs) -> torch.Tensor:
+        """``C^n * o_t^n`` (+ action, agent index) under the hard mask (Eq. A42)."""
+        hard = torch.as_tensor(self.causal_mask(hard=True), dtype=torch.float32)
+        return self.nets.masked_context(inp.x, inp.a, inp.e, hard)
+
     def posterior(self, inp: Inputs, rt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """phi_enc's ``(mu, logvar)`` of the latent under the hard mask (Eq. A42)."""
-        hard = torch.as_tensor(self.causal_mask(hard=True), dtype=torch.float32)
-        ctx = self.nets.masked_context(inp.x, inp.a, inp.e, hard)
-        return self.nets.encoder(ctx, self.target(rt, inp))
+        return self.nets.encoder(self._hard_context(inp), self.target(rt, inp))
 
-    def individual_rewards(self, inp: Inputs, rt: torch.Tensor) -> torch.Tensor:
-        """Posterior mean with the latent conventions applied (see :meth:`calibrate`)."""
+    def latent_means(self, inp: Inputs, rt: torch.Tensor, network: str) -> torch.Tensor:
+        """The raw mean of the latent ``r_t^n`` from ``network``: ``"phi_enc"`` (the encoder,
+        which also reads ``r_tilde_t``) or ``"phi_f"`` (the prior, which reads only
+        ``C^n * o_t^n`` and ``a_t^n``), both under the hard mask (Eq. 3, A42)."""
+        if network == "phi_f":
+            return self.nets.prior(self._hard_context(inp))[0]
+        return self.posterior(inp, rt)[0]
+
+    def individual_rewards(self, inp: Inputs, rt: torch.Tensor,
+                           network: str = "phi_enc") -> torch.Tensor:
+        """:meth:`latent_means` with the latent conventions applied (see :meth:`calibrate`)."""
+        mean, std = self.latent_stats[network]
         mean, std, orient = (torch.as_tensor(v, dtype=torch.float32) for v in
-                             (self.latent_mean, self.latent_std, self.orientation))
-        mu, _ = self.posterior(inp, rt)
-        return (mu - mean) / std * orient
+                             (mean, std, self.orientation))
+        return (self.latent_means(inp, rt, network) - mean) / std * orient
 
     def calibrate(self, inp: Inputs, rt: torch.Tensor) -> None:
         """Label-free conventions for the latent (``orient_latent``, ``align_agents``): flip
         agent n's latent if the decoder's team reward ``sum_m phi_g(r)_m`` decreases in it,
-        and standardise each agent's latent over ``inp`` (a sample of the fit data)."""
+        and standardise each agent's encoder and prior means over ``inp`` (a sample of the fit
+        data)."""
         c = self.config
-        with torch.no_grad():
-            mu, _ = self.posterior(inp, rt)
         real = inp.m.bool()
+        with torch.no_grad():
+            means = {net: self.latent_means(inp, rt, net) for net in LATENT_NETWORKS}
         if c.align_agents:
-            self.latent_mean = mu[real].mean(dim=0).double().numpy()
-            self.latent_std = np.maximum(mu[real].std(dim=0).double().numpy(), 1e-6)
+            self.latent_stats = {
+                net: (mu[real].mean(dim=0).double().numpy(),
+                      np.maximum(mu[real].std(dim=0).double().numpy(), 1e-6))
+                for net, mu in means.items()}
+        mu = means["phi_enc"]
         if c.orient_latent:
             z = mu.clone().requires_grad_(True)
             self.nets.decoder(z).sum().backward()
@@ -131,13 +148,18 @@ class PhiInv:
     def state_dict(self) -> dict[str, Any]:
         return {"nets": self.params_state(), "opt": copy.deepcopy(self.opt.state_dict()),
                 "normaliser": self.normaliser.state_dict(),
-                "orientation": self.orientation.copy(), "latent_mean": self.latent_mean.copy(),
-                "latent_std": self.latent_std.copy()}
+                "orientation": self.orientation.copy(),
+                "latent_stats": copy.deepcopy(self.latent_stats)}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.nets.load_state_dict(state["nets"])
         self.opt.load_state_dict(state["opt"])
         self.normaliser.load_state_dict(state["normaliser"])
         self.orientation = np.array(state["orientation"])
-        self.latent_mean = np.array(state["latent_mean"])
-        self.latent_std = np.array(state["latent_std"])
+        if "latent_stats" in state:
+            self.latent_stats = copy.deepcopy(state["latent_stats"])
+        else:  # saved before phi_f's means were standardised too: theirs start neutral
+            n = self.config.n_agents
+            self.latent_stats = {"phi_enc": (np.array(state["latent_mean"]),
+                                             np.array(state["latent_std"])),
+                                 "phi_f": (np.zeros(n), np.ones(n))}
