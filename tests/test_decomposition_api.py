@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import subprocess
 import sys
 
@@ -248,9 +249,9 @@ def test_validation_split_follows_the_episodes_not_their_positions() -> None:
 
 
 def test_heldout_scores_are_the_same_in_chunks() -> None:
-    """Held-out L_trans and negative ELBO are scored a chunk of episodes at a time (a large
-    buffer's held-out split must not be one forward pass): same value as one pass, the
-    sparsity term counted once."""
+    """Held-out L_trans and negative ELBO are scored, and the latent conventions computed, a
+    chunk of episodes at a time (a large buffer's held-out split must not be one forward pass):
+    same value as one pass, the sparsity term counted once."""
     import torch
 
     batch, _ = _small()
@@ -268,6 +269,14 @@ def test_heldout_scores_are_the_same_in_chunks() -> None:
     assert chunked == pytest.approx(full, rel=1e-5)
     assert model._val_elbo_fn(val, chunk=7)(None) == pytest.approx(
         model._val_elbo_fn(val, chunk=10**6)(None), rel=1e-5)
+    stats = []  # the latent conventions (calibrate) too
+    for chunk in (10**6, 7):
+        model.phi_inv.calibrate(val, rt, chunk=chunk)
+        stats.append((model.phi_inv.orientation.copy(), copy.deepcopy(model.phi_inv.latent_stats)))
+    np.testing.assert_array_equal(stats[0][0], stats[1][0])
+    for net in ("phi_enc", "phi_f"):
+        for one, chunked in zip(stats[0][1][net], stats[1][1][net]):
+            np.testing.assert_allclose(chunked, one, rtol=1e-5)
 
 
 def test_trans_zero_init_starts_at_the_baseline_and_trains() -> None:

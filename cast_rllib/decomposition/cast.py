@@ -156,7 +156,7 @@ class CASTModel(DecomposerBase):
             batch, train_idx, val, steps,
             lambda inp: head.loss(inp, self._frozen_rt(inp), self.torch_gen), head.opt,
             self._val_elbo_fn(val), head.params_state, head.nets.load_state_dict)
-        sample = self._inputs(batch, train_idx[: 4 * self.config.batch_size])
+        sample = self._inputs(batch, train_idx[: self.config.stats_episodes])
         head.calibrate(sample, self._frozen_rt(sample))
         self.inv_updates += steps
         return {"loss_elbo": loss, "val_loss_elbo": best}
@@ -233,7 +233,7 @@ class CASTModel(DecomposerBase):
         of the fit's training episodes."""
         if self.trans_updates == 0:
             return
-        inp = self._inputs(batch, idx[: 4 * self.config.batch_size])
+        inp = self._inputs(batch, idx[: self.config.stats_episodes])
         real = self._frozen_rt(inp)[inp.m.bool()].numpy()  # [M, N]
         self.rt_mean = real.mean(axis=0).astype(np.float64)
         self.phi_inv.normaliser.fit(real, self.inv_updates)

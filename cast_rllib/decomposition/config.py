@@ -82,6 +82,12 @@ class CASTConfig:
     rt_warmup_inv_updates: int = 500
     rt_knots: int = 201  # quantile knots of the rank-Gauss map
     obs_norm_eps: float = 1e-4  # floor of the running std used to standardise observations
+    # Training episodes of each fit that set the per-agent statistics of r_tilde (align_agents'
+    # means, rt_normalisation's map) and of the latent (calibrate). Ours; was 4 x batch_size
+    # (512) until session 12: re-drawing 512 episodes moved CAST-L's pooled Spearman at N=6 by
+    # up to 0.01-0.02 and biased it low (0.764-0.773 against 0.778-0.780 from 16k episodes,
+    # benchmarks/README.md 3k).
+    stats_episodes: int = 4096
 
     # --- label-free model selection (ours; the iVAE is non-monotone in training steps) ---
     val_fraction: float = 0.1  # episodes of each fit's batch held out for selection
@@ -108,7 +114,7 @@ class CASTConfig:
     reward_network: str = "phi_enc"
 
     def __post_init__(self) -> None:
-        for name in ("obs_dim", "n_actions", "n_agents", "batch_size"):
+        for name in ("obs_dim", "n_actions", "n_agents", "batch_size", "stats_episodes"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"CASTConfig.{name} must be a positive integer, got {value!r}")

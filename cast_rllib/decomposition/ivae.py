@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from cast_rllib.decomposition.base import Inputs
+from cast_rllib.decomposition.base import INFERENCE_CHUNK, Inputs
 from cast_rllib.decomposition.config import LATENT_NETWORKS, CASTConfig
 from cast_rllib.decomposition.networks import InvNetworks, gaussian_kl, gaussian_nll
 from cast_rllib.decomposition.rt_normalisation import make_normaliser
@@ -118,15 +118,17 @@ class PhiInv:
                              (mean, std, self.orientation))
         return (self.latent_means(inp, rt, network) - mean) / std * orient
 
-    def calibrate(self, inp: Inputs, rt: torch.Tensor) -> None:
+    def calibrate(self, inp: Inputs, rt: torch.Tensor, chunk: int = INFERENCE_CHUNK) -> None:
         """Label-free conventions for the latent (``orient_latent``, ``align_agents``): flip
         agent n's latent if the decoder's team reward ``sum_m phi_g(r)_m`` decreases in it,
         and standardise each agent's encoder and prior means over ``inp`` (a sample of the fit
-        data)."""
+        data, ``config.stats_episodes``), ``chunk`` episodes per forward pass."""
         c = self.config
         real = inp.m.bool()
+        parts = list(zip(inp.chunks(chunk), rt.split(chunk)))
         with torch.no_grad():
-            means = {net: self.latent_means(inp, rt, net) for net in LATENT_NETWORKS}
+            means = {net: torch.cat([self.latent_means(part, part_rt, net)
+                                     for part, part_rt in parts]) for net in LATENT_NETWORKS}
         if c.align_agents:
             self.latent_stats = {
                 net: (mu[real].mean(dim=0).double().numpy(),
