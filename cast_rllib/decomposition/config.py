@@ -107,10 +107,10 @@ class CASTConfig:
     # Which network's mean of the latent r_t^n is redistributed for policy learning: "phi_enc"
     # (the encoder, which also reads r_tilde_t; the paper's choice, Sec. 2.3) or "phi_f" (the
     # prior, ours, which reads only C^n * o_t^n and a_t^n, so Phi_trans's error on r_tilde does
-    # not reach it). On the benchmark rows (benchmarks/README.md 3k) the prior ranked the true
-    # rewards as well or better on 3 of 4 random-policy fits (N=3 nonlinear 0.936 vs 0.921,
-    # linear 0.986 vs 0.982, N=6 nonlinear seed 0 0.790 vs 0.754, seed 1 0.763 vs 0.767): not
-    # enough to leave the paper's choice.
+    # not reach it). On random-policy episodes (benchmarks/README.md 3k) the prior ranked the
+    # true rewards better on 4 fits of 5 (N=3 nonlinear 0.944 vs 0.920, linear 0.986 vs 0.982,
+    # N=6 nonlinear seed 0 0.790 vs 0.754, seed 2 0.825 vs 0.779) but not on N=6 seed 1 (0.780
+    # vs 0.782, CAST-L 0.805): not yet enough to leave the paper's choice.
     reward_network: str = "phi_enc"
 
     def __post_init__(self) -> None:
