@@ -192,8 +192,8 @@ def main() -> None:
                         train, test, truth, trans, inv, use_next_obs=next_obs, seed=args.seed,
                         options={"select_every": select_every, **args.decomposer})
                     print(f"| {n} | {variant} | {episodes} | {trans}/{inv} | {next_obs} "
-                          f"| {cast:.3f} | {cast_f:.3f} | {cast_l:.3f} | {ceiling:.3f} | {auroc:.3f} | {r2:.3f} "
-                          f"| {agents} | {secs:.0f} |", flush=True)
+                          f"| {cast:.3f} | {cast_f:.3f} | {cast_l:.3f} | {ceiling:.3f} "
+                          f"| {auroc:.3f} | {r2:.3f} | {agents} | {secs:.0f} |", flush=True)
                 if n == 3 and variant == "nonlinear" and "4" in args.sections:
                     print("\n## 4. N=3 nonlinear, next obs: Spearman vs training episodes\n")
                     print("| episodes | CAST | CAST-L | mask AUROC | CAST per agent |\n"

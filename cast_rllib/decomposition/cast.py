@@ -103,8 +103,9 @@ class CASTModel(DecomposerBase):
         self._check(batch)
         if network not in LATENT_NETWORKS:
             raise ValueError(f"network must be one of {LATENT_NETWORKS}, got {network!r}")
+        needs_rt = network == "phi_enc"  # the prior reads no r_tilde: skip Phi_trans
         return self._map(batch, lambda inp: self.phi_inv.individual_rewards(
-            inp, self._rt(inp), network))
+            inp, self._rt(inp) if needs_rt else None, network))
 
     def causal_mask(self, hard: bool = True) -> np.ndarray:
         """``C = sigmoid(phi_cau) [N, D]``; ``hard``: entries below the threshold are 0

@@ -102,15 +102,16 @@ class PhiInv:
         """phi_enc's ``(mu, logvar)`` of the latent under the hard mask (Eq. A42)."""
         return self.nets.encoder(self._hard_context(inp), self.target(rt, inp))
 
-    def latent_means(self, inp: Inputs, rt: torch.Tensor, network: str) -> torch.Tensor:
+    def latent_means(self, inp: Inputs, rt: torch.Tensor | None, network: str) -> torch.Tensor:
         """The raw mean of the latent ``r_t^n`` from ``network``: ``"phi_enc"`` (the encoder,
         which also reads ``r_tilde_t``) or ``"phi_f"`` (the prior, which reads only
-        ``C^n * o_t^n`` and ``a_t^n``), both under the hard mask (Eq. 3, A42)."""
+        ``C^n * o_t^n`` and ``a_t^n``; ``rt`` may be None), both under the hard mask (Eq. 3,
+        A42)."""
         if network == "phi_f":
             return self.nets.prior(self._hard_context(inp))[0]
         return self.posterior(inp, rt)[0]
 
-    def individual_rewards(self, inp: Inputs, rt: torch.Tensor,
+    def individual_rewards(self, inp: Inputs, rt: torch.Tensor | None,
                            network: str = "phi_enc") -> torch.Tensor:
         """:meth:`latent_means` with the latent conventions applied (see :meth:`calibrate`)."""
         mean, std = self.latent_stats[network]
