@@ -100,14 +100,18 @@ def stas_vs_cast(train, test, truth, updates: int, batch_size: int = 128) -> tup
     return rho_c, rho_s, 2 * updates * batch_size / (t1 - t0), updates * batch_size / (t2 - t1)
 
 
+def test_data(n: int, variant: str, prey: str, next_obs: bool = True):
+    """(test, test truth): the 500 held-out episodes of every section (seed 1)."""
+    return collect_env_episodes(500, seed=1, n_predators=n, variant=variant, prey_policy=prey,
+                                keep_next_obs=next_obs)
+
+
 def env_data(episodes: int, n: int, variant: str, prey: str, next_obs: bool = True):
     """(train, test, test truth): uniform-random predators, ``prey`` prey, seeds 0 / 1;
     ``next_obs`` False leaves the next observations out (half the memory)."""
     train, _ = collect_env_episodes(episodes, seed=0, n_predators=n, variant=variant,
                                     prey_policy=prey, keep_next_obs=next_obs)
-    test, truth = collect_env_episodes(500, seed=1, n_predators=n, variant=variant,
-                                       prey_policy=prey, keep_next_obs=next_obs)
-    return train, test, truth
+    return (train, *test_data(n, variant, prey, next_obs))
 
 
 def main() -> None:

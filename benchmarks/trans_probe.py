@@ -1,4 +1,4 @@
-"""Phi_trans learning curve on random-policy Predator-Prey episodes (prints a markdown table).
+"""Phi_trans learning curve on random-policy Predator-Prey episodes (prints markdown tables).
 
 Trains only Phi_trans (``inv_steps=0``) and reports, every ``--every`` updates, the R^2 of Q
 explained by ``sum_t sum_n r_tilde`` on 1000 training episodes and on 500 held-out ones, and
@@ -6,52 +6,185 @@ CAST-L's pooled |Spearman| against the true individual reward (ground truth for 
 only). ``--config`` takes extra CASTConfig fields as JSON; ``{"val_fraction": 0.0}`` turns
 held-out selection off so the raw trajectory shows (benchmarks/README.md 3j).
 
+``--stream CHUNK`` trains on fresh episodes instead: a producer process rolls out ``CHUNK``
+episodes at a time and every chunk is fitted once (``--every`` updates) and then dropped, so no
+episode is seen in more than one fit; the "train R^2" column is then each chunk's R^2 *before*
+it is fitted (progressive validation), averaged over the chunks since the last row, and
+``--minutes`` bounds the run (``--producers``: rollout processes, for a larger machine).
+``--state FILE`` resumes from FILE when it exists and saves to it after every row, so a long
+run can be continued in pieces (a resumed stream starts after the last chunk it fitted).
+``--inv-fits K`` then fits the iVAE on top of the final Phi_trans (``K`` fits of
+``--inv-updates`` on ``--inv-episodes`` fresh episodes, held-out selection on) and prints
+section 3's columns after each fit (benchmarks/README.md 3l).
+
     python benchmarks/trans_probe.py --agents 15 --episodes 80000 --updates 2000 \\
         --config '{"val_fraction": 0.0}'
+    python benchmarks/trans_probe.py --agents 15 --stream 2000 --every 20 --minutes 30 \\
+        --inv-fits 4 --config '{"val_fraction": 0.0}'
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import multiprocessing as mp
+import os
 import time
+from collections.abc import Iterator
 
 import numpy as np
 import torch
 
-from cast_rllib.decomposition import CASTConfig, CASTModel
+from cast_rllib.connectors.background_fit import PARENT_POLL_SECONDS, exit_with_parent
+from cast_rllib.decomposition import CASTConfig, CASTModel, TrajectoryBatch
 from cast_rllib.decomposition.metrics import return_r2, spearman
-from decomposition import env_data  # benchmarks/decomposition.py: the same data as section 3
+from cast_rllib.decomposition.synthetic import collect_env_episodes
+# benchmarks/decomposition.py: section 3's data and columns
+from decomposition import env_data, evaluate, test_data
+
+STREAM_SEED = 1000  # chunk k of a stream is rolled out with seed STREAM_SEED + k
+INV_SEED = 5000  # the iVAE stage's fresh episodes
+
+
+def _rollouts(n: int, variant: str, chunk: int, next_obs: bool, indices: range, queue,
+              parent: int) -> None:
+    """Producer process: put (k, chunk k) for every k of ``indices`` on ``queue`` until the
+    probe (process ``parent``) is gone, however it ended."""
+    exit_with_parent(parent, PARENT_POLL_SECONDS)
+    torch.set_num_threads(1)
+    for k in indices:
+        batch, _ = collect_env_episodes(chunk, seed=STREAM_SEED + k, n_predators=n,
+                                        variant=variant, prey_policy="random",
+                                        keep_next_obs=next_obs)
+        queue.put((k, batch))
+
+
+def stream(args, first_chunk: int) -> Iterator[tuple[int, TrajectoryBatch]]:
+    """(chunk index, fresh chunk) from ``args.producers`` spawned processes; chunk ``k`` (from
+    ``first_chunk`` on) is rolled out with seed ``STREAM_SEED + k``, in the order the producers
+    finish them; they end with the generator."""
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue(maxsize=2 + args.producers)
+    step = args.producers
+    procs = [ctx.Process(target=_rollouts, daemon=True,
+                         args=(args.agents, args.variant, args.stream, args.next_obs,
+                               range(first_chunk + j, 2**31, step), queue, os.getpid()))
+             for j in range(step)]
+    for proc in procs:
+        proc.start()
+    try:
+        while True:
+            yield queue.get()
+    finally:
+        for proc in procs:
+            proc.terminate()
+
+
+def _save(path: str, model: CASTModel, next_chunk: int, episodes: int) -> None:
+    """Write the probe's state atomically (an interrupted write leaves the last one)."""
+    tmp = f"{path}.tmp"
+    torch.save({"model": model.state_dict(), "next_chunk": next_chunk, "episodes": episodes},
+               tmp)
+    os.replace(tmp, path)
+
+
+def trans_curve(model: CASTModel, args, train, test, truth) -> None:
+    """Phi_trans-only updates, a row every ``--every`` updates (``--stream``: every
+    ``--rows-every`` chunks); with ``--state``, resumed from and saved to that file."""
+    next_chunk = episodes = 0  # chunks below next_chunk are fitted or skipped, never reused
+    if args.state and os.path.exists(args.state):
+        saved = torch.load(args.state, weights_only=False)
+        model.load_state_dict(saved["model"])
+        next_chunk, episodes = saved["next_chunk"], saved["episodes"]
+        print(f"resumed from {args.state}: {model.trans_updates} updates, {episodes} episodes\n")
+    print("| updates | episodes | train R^2 | held-out R^2 | CAST-L | s/update |\n"
+          "|---|---|---|---|---|---|")
+    seen = None if train is None else train.select(np.arange(min(1000, args.episodes)))
+    chunks = stream(args, next_chunk) if args.stream else None
+    done, fresh, start = 0, [], time.perf_counter()
+    rows_every = args.every * (args.rows_every if args.stream else 1)
+    while (time.perf_counter() - start < args.minutes * 60) if args.stream else done < args.updates:
+        if chunks is not None:
+            k, train = next(chunks)
+            next_chunk, episodes = max(next_chunk, k + 1), episodes + train.n_episodes
+            if model.trans_updates:
+                fresh.append(return_r2(model.transformed_rewards(train), train.episode_return,
+                                       train.mask))
+        else:
+            episodes = args.episodes
+        model.fit(train, trans_steps=args.every, inv_steps=0)
+        done += args.every
+        if done % rows_every:
+            continue
+        rt = model.transformed_rewards(test)
+        fit_r2 = (float(np.mean(fresh[-args.rows_every:])) if chunks is not None else
+                  return_r2(model.transformed_rewards(seen), seen.episode_return, seen.mask))
+        print(f"| {model.trans_updates} | {episodes} | {fit_r2:.3f} "
+              f"| {return_r2(rt, test.episode_return, test.mask):.3f} "
+              f"| {abs(spearman(rt, truth.individual, test.mask)):.3f} "
+              f"| {(time.perf_counter() - start) / done:.3f} |", flush=True)
+        if args.state:
+            _save(args.state, model, next_chunk, episodes)
+    if chunks is not None:
+        chunks.close()
+
+
+def inv_stage(model: CASTModel, args, test, truth) -> None:
+    """The iVAE on the final Phi_trans (which stays frozen), section 3's columns per fit."""
+    config = dataclasses.replace(model.config, val_fraction=0.1, select_every=50)
+    staged = CASTModel(config)
+    staged.load_state_dict(model.state_dict())
+    train, _ = collect_env_episodes(args.inv_episodes, seed=INV_SEED, n_predators=args.agents,
+                                    variant=args.variant, prey_policy="random",
+                                    keep_next_obs=args.next_obs)
+    print(f"\niVAE on the final Phi_trans: {args.inv_episodes} fresh episodes\n\n"
+          "| fit | CAST | CAST phi_f | CAST-L | mask AUROC | Phi_trans R^2 "
+          "| CAST per agent (signed) | s |\n|---|---|---|---|---|---|---|---|")
+    start = time.perf_counter()
+    for k in range(1, args.inv_fits + 1):
+        staged.fit(train, trans_steps=0, inv_steps=args.inv_updates)
+        cast, cast_f, cast_l, auroc, r2, agents = evaluate(staged, test, truth)
+        print(f"| {k} | {cast:.3f} | {cast_f:.3f} | {cast_l:.3f} | {auroc:.3f} | {r2:.3f} "
+              f"| {agents} | {time.perf_counter() - start:.0f} |", flush=True)
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__)
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--agents", type=int, default=15)
     ap.add_argument("--variant", default="nonlinear", choices=("linear", "nonlinear"))
-    ap.add_argument("--episodes", type=int, default=80000)
+    ap.add_argument("--episodes", type=int, default=80000, help="fixed training episodes")
     ap.add_argument("--updates", type=int, default=2000)
-    ap.add_argument("--every", type=int, default=250)
+    ap.add_argument("--every", type=int, default=250, help="updates per fit (and per row)")
+    ap.add_argument("--stream", type=int, default=0, metavar="CHUNK",
+                    help="train on fresh chunks of this many episodes (0: fixed episodes)")
+    ap.add_argument("--minutes", type=float, default=30.0, help="length of a --stream run")
+    ap.add_argument("--rows-every", type=int, default=15, help="--stream: chunks per row")
+    ap.add_argument("--producers", type=int, default=1, help="--stream: rollout processes")
+    ap.add_argument("--state", default="", help="resume from / save to this file (each row)")
+    ap.add_argument("--inv-fits", type=int, default=0, help="then this many iVAE fits")
+    ap.add_argument("--inv-updates", type=int, default=500)
+    ap.add_argument("--inv-episodes", type=int, default=20000)
     ap.add_argument("--batch-size", type=int, default=128)
     ap.add_argument("--config", type=json.loads, default={}, help="extra CASTConfig fields")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    n = args.agents
-    train, test, truth = env_data(args.episodes, n, args.variant, "random",
-                                  bool(args.config.get("use_next_obs", False)))
-    seen = train.select(np.arange(min(1000, args.episodes)))
-    model = CASTModel(CASTConfig(obs_dim=train.obs_dim, n_actions=5, n_agents=n,
+    args.next_obs = bool(args.config.get("use_next_obs", False))
+    if args.stream:
+        train = None
+        test, truth = test_data(args.agents, args.variant, "random", args.next_obs)
+    else:
+        train, test, truth = env_data(args.episodes, args.agents, args.variant, "random",
+                                      args.next_obs)
+    model = CASTModel(CASTConfig(obs_dim=test.obs_dim, n_actions=5, n_agents=args.agents,
                                  batch_size=args.batch_size, **args.config))
-    print(f"N={n} {args.variant}, {args.episodes} episodes, config {args.config}\n")
-    print("| updates | train R^2 | held-out R^2 | CAST-L | s/update |\n|---|---|---|---|---|")
-    done, start = 0, time.perf_counter()
-    while done < args.updates:
-        model.fit(train, trans_steps=args.every, inv_steps=0)
-        done += args.every
-        rt = model.transformed_rewards(test)
-        fit_r2 = return_r2(model.transformed_rewards(seen), seen.episode_return, seen.mask)
-        print(f"| {done} | {fit_r2:.3f} | {return_r2(rt, test.episode_return, test.mask):.3f} "
-              f"| {abs(spearman(rt, truth.individual, test.mask)):.3f} "
-              f"| {(time.perf_counter() - start) / done:.3f} |", flush=True)
+    source = (f"stream of {args.stream}-episode chunks" if args.stream
+              else f"{args.episodes} episodes")
+    print(f"N={args.agents} {args.variant}, {source}, config {args.config}\n")
+    trans_curve(model, args, train, test, truth)
+    if args.inv_fits:
+        inv_stage(model, args, test, truth)
 
 
 if __name__ == "__main__":

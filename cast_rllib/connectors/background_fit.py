@@ -26,7 +26,7 @@ _EXECUTOR: ProcessPoolExecutor | None = None
 PARENT_POLL_SECONDS = 1.0  # how often the worker checks that its parent is still alive
 
 
-def _exit_with_parent(parent_pid: int, poll_seconds: float) -> None:
+def exit_with_parent(parent_pid: int, poll_seconds: float) -> None:
     """Worker initializer: a daemon thread ends the worker once it has been re-parented (its
     parent died without shutting the pool down). Polling ``os.getppid`` works on every POSIX
     system, unlike Linux's ``PR_SET_PDEATHSIG``."""
@@ -45,7 +45,7 @@ def executor() -> ProcessPoolExecutor:
     if _EXECUTOR is None:
         _EXECUTOR = ProcessPoolExecutor(max_workers=1,
                                         mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=_exit_with_parent,
+                                        initializer=exit_with_parent,
                                         initargs=(os.getpid(), PARENT_POLL_SECONDS))
         atexit.register(shutdown)
     return _EXECUTOR
