@@ -107,10 +107,11 @@ class CASTConfig:
     # Which network's mean of the latent r_t^n is redistributed for policy learning: "phi_enc"
     # (the encoder, which also reads r_tilde_t; the paper's choice, Sec. 2.3) or "phi_f" (the
     # prior, ours, which reads only C^n * o_t^n and a_t^n, so Phi_trans's error on r_tilde does
-    # not reach it). On random-policy episodes (benchmarks/README.md 3k) the prior ranked the
-    # true rewards better on 4 fits of 5 (N=3 nonlinear 0.944 vs 0.920, linear 0.986 vs 0.982,
-    # N=6 nonlinear seed 0 0.790 vs 0.754, seed 2 0.825 vs 0.779) but not on N=6 seed 1 (0.780
-    # vs 0.782, CAST-L 0.805): not yet enough to leave the paper's choice.
+    # not reach it). On random-policy episodes (benchmarks/README.md 3k, 3l) the prior ranked
+    # the true rewards better on 6 rows of 7 (N=3 nonlinear 0.944 vs 0.920, linear
+    # 0.986 vs 0.982; N=6 nonlinear model seeds 0-3 0.823 / 0.780 / 0.842 / 0.826 vs 0.783 /
+    # 0.782 / 0.801 / 0.791, CAST-L 0.787 / 0.805 / 0.825 / 0.814; N=15 probe 0.297 vs 0.293). Kept
+    # at the paper's choice until the policy side (the learning benchmark) has compared them.
     reward_network: str = "phi_enc"
 
     def __post_init__(self) -> None:
