@@ -167,6 +167,21 @@ def test_reward_network_picks_the_redistributed_latent_mean() -> None:
     np.testing.assert_allclose(r_f.reshape(-1, 3).std(0), 1.0, atol=0.2)
 
 
+def test_without_align_agents_the_latent_means_stay_unstandardised() -> None:
+    """``align_agents`` off: neither readout is standardised (and calibrate skips the prior's
+    pass); both still give rewards, oriented per agent."""
+    batch, _ = _small()
+    model = _model(seed=2, align_agents=False)
+    model.fit(batch, trans_steps=15, inv_steps=15)
+    for net in ("phi_enc", "phi_f"):
+        mean, std = model.phi_inv.latent_stats[net]
+        np.testing.assert_array_equal(mean, np.zeros(3))
+        np.testing.assert_array_equal(std, np.ones(3))
+    r_f = model.individual_rewards(batch, "phi_f")
+    assert np.isfinite(r_f).all() and r_f.std() > 0
+    assert not np.allclose(r_f.reshape(-1, 3).std(0), 1.0, atol=1e-3)
+
+
 @pytest.mark.parametrize("kw, match", [({"sign": 0}, "sign must be"), ({"n_agents": 0}, "n_agents"),
                                        ({"val_fraction": 0.7}, "val_fraction"),
                                        ({"val_max_episodes": 0}, "val_max_episodes"),

@@ -127,9 +127,11 @@ class PhiInv:
         c = self.config
         real = inp.m.bool()
         parts = list(zip(inp.chunks(chunk), rt.split(chunk)))
+        # the prior's means are only needed for its standardisation (orientation reads phi_enc)
+        nets = LATENT_NETWORKS if c.align_agents else ("phi_enc",)
         with torch.no_grad():
             means = {net: torch.cat([self.latent_means(part, part_rt, net)
-                                     for part, part_rt in parts]) for net in LATENT_NETWORKS}
+                                     for part, part_rt in parts]) for net in nets}
         if c.align_agents:
             self.latent_stats = {
                 net: (mu[real].mean(dim=0).double().numpy(),
