@@ -106,6 +106,14 @@ def test_data(n: int, variant: str, prey: str, next_obs: bool = True):
                                 keep_next_obs=next_obs)
 
 
+def with_obs_vectors(options: dict, n: int, wanted: bool) -> dict:
+    """``options`` plus, if ``wanted``, ``obs_vectors`` = every (x, y) pair of the N-predator
+    observation (``--obs-vectors``, README 3m)."""
+    if not wanted:
+        return options
+    return {**options, "obs_vectors": PredatorPreyEnv(n_predators=n).observation_vectors()}
+
+
 def env_data(episodes: int, n: int, variant: str, prey: str, next_obs: bool = True):
     """(train, test, test truth): uniform-random predators, ``prey`` prey, seeds 0 / 1;
     ``next_obs`` False leaves the next observations out (half the memory)."""
@@ -135,6 +143,8 @@ def main() -> None:
                          "updates for every N of --agents (before --scale), e.g. 40000/5000/1500")
     ap.add_argument("--seed", type=int, default=0, help="CASTModel seed of the section-3 rows "
                     "(the data seeds stay fixed)")
+    ap.add_argument("--obs-vectors", action="store_true", help="section 3: log lengths of the "
+                    "observation's 2-D vectors as extra inputs (CASTConfig.obs_vectors)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     s = args.scale
@@ -194,7 +204,8 @@ def main() -> None:
                         continue
                     cast, cast_f, cast_l, auroc, r2, agents, secs = fit_and_evaluate(
                         train, test, truth, trans, inv, use_next_obs=next_obs, seed=args.seed,
-                        options={"select_every": select_every, **args.decomposer})
+                        options=with_obs_vectors({"select_every": select_every,
+                                                  **args.decomposer}, n, args.obs_vectors))
                     print(f"| {n} | {variant} | {episodes} | {trans}/{inv} | {next_obs} "
                           f"| {cast:.3f} | {cast_f:.3f} | {cast_l:.3f} | {ceiling:.3f} "
                           f"| {auroc:.3f} | {r2:.3f} | {agents} | {secs:.0f} |", flush=True)

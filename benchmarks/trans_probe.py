@@ -41,7 +41,7 @@ from cast_rllib.decomposition import CASTConfig, CASTModel, TrajectoryBatch
 from cast_rllib.decomposition.metrics import return_r2, spearman
 from cast_rllib.decomposition.synthetic import collect_env_episodes
 # benchmarks/decomposition.py: section 3's data and columns
-from decomposition import env_data, evaluate, test_data
+from decomposition import env_data, evaluate, test_data, with_obs_vectors
 
 STREAM_SEED = 1000  # chunk k of a stream is rolled out with seed STREAM_SEED + k
 INV_SEED = 5000  # the iVAE stage's fresh episodes
@@ -168,6 +168,8 @@ def main() -> None:
     ap.add_argument("--inv-episodes", type=int, default=20000)
     ap.add_argument("--batch-size", type=int, default=128)
     ap.add_argument("--config", type=json.loads, default={}, help="extra CASTConfig fields")
+    ap.add_argument("--obs-vectors", action="store_true",
+                    help="add the observation's 2-D vectors to the config (README 3m)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     args.next_obs = bool(args.config.get("use_next_obs", False))
@@ -177,11 +179,13 @@ def main() -> None:
     else:
         train, test, truth = env_data(args.episodes, args.agents, args.variant, "random",
                                       args.next_obs)
+    config = with_obs_vectors(args.config, args.agents, args.obs_vectors)
     model = CASTModel(CASTConfig(obs_dim=test.obs_dim, n_actions=5, n_agents=args.agents,
-                                 batch_size=args.batch_size, **args.config))
+                                 batch_size=args.batch_size, **config))
     source = (f"stream of {args.stream}-episode chunks" if args.stream
               else f"{args.episodes} episodes")
-    print(f"N={args.agents} {args.variant}, {source}, config {args.config}\n")
+    vectors = ", obs vectors" if args.obs_vectors else ""
+    print(f"N={args.agents} {args.variant}, {source}, config {args.config}{vectors}\n")
     trans_curve(model, args, train, test, truth)
     if args.inv_fits:
         inv_stage(model, args, test, truth)

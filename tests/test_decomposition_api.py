@@ -186,7 +186,12 @@ def test_without_align_agents_the_latent_means_stay_unstandardised() -> None:
                                        ({"val_fraction": 0.7}, "val_fraction"),
                                        ({"val_max_episodes": 0}, "val_max_episodes"),
                                        ({"rt_normalisation": "rank"}, "rt_normalisation"),
-                                       ({"reward_network": "phi_g"}, "reward_network")])
+                                       ({"reward_network": "phi_g"}, "reward_network"),
+                                       ({"obs_vectors": [(0, 5)]}, "obs_vectors"),
+                                       ({"obs_vectors": [(1, 1)]}, "obs_vectors"),
+                                       ({"obs_vectors": [(0, 1, 2)]}, "obs_vectors"),
+                                       ({"obs_vector_eps": 0.0}, "obs_vector_eps"),
+                                       ({"orient_reference": "team"}, "orient_reference")])
 def test_bad_config_raises(kw, match) -> None:
     with pytest.raises(ValueError, match=match):
         CASTConfig(**{"obs_dim": 5, "n_actions": 5, "n_agents": 3, **kw})
@@ -334,6 +339,67 @@ def test_observation_statistics_are_exact_and_chunked(monkeypatch) -> None:
     real = batch.obs[batch.mask].reshape(-1, 16).astype(np.float64)
     np.testing.assert_allclose(model.obs_stats.mean, real.mean(axis=0), rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(model.obs_stats.std(0.0), real.std(axis=0), rtol=1e-9)
+
+
+def test_obs_vectors_add_log_lengths_masked_by_both_dimensions() -> None:
+    """With obs_vectors, the statistics and every network input (observation and next
+    observation) are [o, log(|(o_i, o_j)| + eps)]; in the iVAE a length is masked by C_i * C_j;
+    the vectors are part of a state's structure."""
+    import torch
+
+    batch, _ = _small()
+    batch = TrajectoryBatch(batch.obs, batch.actions, batch.episode_return, batch.mask,
+                            next_obs=np.roll(batch.obs, -1, axis=1))
+    vectors, eps = [(0, 1), (3, 2)], 1e-3
+    model = _model(obs_vectors=vectors, use_next_obs=True)
+    assert model.config.obs_vectors == ((0, 1), (3, 2))
+    model.fit(batch, trans_steps=3, inv_steps=3)
+
+    def features(o):
+        o = o.astype(np.float64)
+        lengths = [np.log(np.hypot(o[..., i], o[..., j]) + eps) for i, j in vectors]
+        return np.concatenate([o, np.stack(lengths, axis=-1)], axis=-1)
+
+    real = features(batch.obs[batch.mask].reshape(-1, 5))
+    np.testing.assert_allclose(model.obs_stats.mean, real.mean(axis=0), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(model.obs_stats.std(0.0), real.std(axis=0), rtol=1e-5)
+    mean, std = model.obs_stats.mean, model.obs_stats.std(model.config.obs_norm_eps)
+    inp = model._inputs(batch, slice(0, 4))
+    x = inp.x.numpy()
+    assert x.shape[-1] == 2 * 7
+    np.testing.assert_allclose(x[..., :7], (features(batch.obs[:4]) - mean) / std, atol=1e-4)
+    np.testing.assert_allclose(x[..., 7:], (features(batch.next_obs[:4]) - mean) / std,
+                               atol=1e-4)
+    c = torch.ones(3, 5)
+    c[1, 3] = 0.0  # agent 1 loses dimension 3, so its length of (3, 2)
+    c[2, 0] = 0.5
+    ctx = model.phi_inv.nets.masked_context(inp.x, inp.a, inp.e, c)[..., :14]
+    expected = inp.x * torch.tensor([[1, 1, 1, 1, 1, 1, 1]] + [[1, 1, 1, 0, 1, 1, 0]]
+                                    + [[0.5, 1, 1, 1, 1, 0.5, 1]], dtype=torch.float32).repeat(1, 2)
+    torch.testing.assert_close(ctx, expected)
+    assert model.causal_mask().shape == (3, 5)
+    assert np.isfinite(model.individual_rewards(batch)).all()
+    with pytest.raises(ValueError, match="obs_vectors"):
+        _model(use_next_obs=True).load_state_dict(model.state_dict())
+    clone = _model(obs_vectors=[[0, 1], [3, 2]], use_next_obs=True)  # lists, as from JSON
+    clone.load_state_dict(model.state_dict())
+    np.testing.assert_array_equal(clone.individual_rewards(batch), model.individual_rewards(batch))
+
+
+def test_r_tilde_orientation_follows_each_agents_transformed_reward() -> None:
+    """orient_reference="r_tilde": every agent's redistributed latent covaries positively with
+    its own Phi_trans output on the fit data, whatever sign the fit gave the latent."""
+    batch, _ = _small()
+    model = _model(orient_reference="r_tilde")
+    model.fit(batch, trans_steps=20, inv_steps=20)
+    rt, r = model.transformed_rewards(batch), model.individual_rewards(batch)
+    real = batch.mask
+    cov = ((r[real] - r[real].mean(0)) * (rt[real] - rt[real].mean(0))).mean(0)
+    assert (cov > 0).all()
+    model.phi_inv.orientation = -model.phi_inv.orientation  # the other sign is visible
+    flipped = model.individual_rewards(batch)
+    assert (((flipped[real] - flipped[real].mean(0)) * (rt[real] - rt[real].mean(0))).mean(0)
+            < 0).all()
 
 
 def test_metrics_on_known_values() -> None:

@@ -76,6 +76,25 @@ def test_observation_layout_matches_mpe2_adversary() -> None:
     assert obs["predator_0"].dtype == np.float32
 
 
+@pytest.mark.parametrize("n_predators", [3, 15])
+def test_observation_vectors_are_the_observation_pairs(n_predators: int) -> None:
+    """Every (x, y) pair but the time / agent-index features, in order; the prey's relative
+    positions among them have the env's predator-prey distances as lengths."""
+    env = PredatorPreyEnv(n_predators=n_predators, seed=0, time_feature=True,
+                          agent_id_feature=True)
+    obs, _ = env.reset()
+    vectors = env.observation_vectors()
+    d = env.spec.predator_obs_dim
+    assert vectors == tuple((k, k + 1) for k in range(0, d, 2))
+    assert env.observation_space("predator_0").shape[0] == d + 1 + n_predators
+    lengths = np.array([[np.hypot(obs[a][i], obs[a][j]) for i, j in vectors]
+                        for a in env.possible_agents])
+    true = env.world.predator_prey_distances()
+    n_prey = env.spec.n_prey
+    first_prey = 2 + env.spec.n_landmarks + n_predators - 1  # own vel, own pos, landmarks, ...
+    np.testing.assert_allclose(lengths[:, first_prey:first_prey + n_prey], true, rtol=1e-5)
+
+
 def test_presets_sizes_and_spawn() -> None:
     env = PredatorPreyEnv(n_predators=15, seed=0)
     env.reset()

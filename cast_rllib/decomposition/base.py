@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from cast_rllib.decomposition.batch import TrajectoryBatch
+from cast_rllib.decomposition.features import ObsFeatures
 from cast_rllib.decomposition.normalization import RunningMoments
 
 INFERENCE_CHUNK = 1024  # episodes per forward pass at inference and held-out scoring
@@ -25,7 +26,7 @@ STATS_CHUNK = 1024  # episodes per update of the observation statistics
 
 
 class Inputs:
-    """Torch inputs of a set of episodes: features ``x``, one-hot ``a``/``e``, mask ``m``,
+    """Torch inputs of a set of episodes: standardised observation features ``x``, one-hot ``a``/``e``, mask ``m``,
     scaled target ``q``."""
 
     def __init__(self, x: torch.Tensor, a: torch.Tensor, e: torch.Tensor, m: torch.Tensor,
@@ -45,14 +46,15 @@ class Inputs:
 
 class DecomposerBase:
     """Common state and helpers; ``config`` needs ``obs_dim``, ``n_actions``, ``n_agents``,
-    ``seed``, ``batch_size``, ``use_next_obs``, ``obs_norm_eps``, ``val_fraction`` and
-    ``val_max_episodes``."""
+    ``seed``, ``batch_size``, ``use_next_obs``, ``obs_vectors``, ``obs_vector_eps``,
+    ``obs_norm_eps``, ``val_fraction`` and ``val_max_episodes``."""
 
     method = "base"
 
     def __init__(self, config: Any) -> None:
         self.config = config
-        self.obs_stats = RunningMoments(config.obs_dim)
+        self.features = ObsFeatures(config.obs_dim, config.obs_vectors, config.obs_vector_eps)
+        self.obs_stats = RunningMoments(self.features.n_features)
         self.q_stats = RunningMoments(1)
         self.steps_stats = RunningMoments(1)  # real agent-steps per episode
         self.rng = np.random.default_rng(config.seed)
@@ -91,13 +93,14 @@ class DecomposerBase:
             raise ValueError("next_obs: required by CASTConfig.use_next_obs=True, but missing")
 
     def _update_statistics(self, batch: TrajectoryBatch) -> None:
-        """Running statistics of the real steps' observations, Q and episode lengths; the
-        observations are added ``STATS_CHUNK`` episodes at a time, so the peak extra memory
+        """Running statistics of the real steps' observation features, Q and episode lengths;
+        the observations are added ``STATS_CHUNK`` episodes at a time, so the peak extra memory
         does not grow with the buffer (a whole-buffer float64 copy of N=15 episodes is
         several times the buffer's size)."""
         for start in range(0, batch.n_episodes, STATS_CHUNK):
             sl = slice(start, start + STATS_CHUNK)
-            self.obs_stats.update(batch.obs[sl][batch.mask[sl]].reshape(-1, self.config.obs_dim))
+            rows = batch.obs[sl][batch.mask[sl]].reshape(-1, self.config.obs_dim)
+            self.obs_stats.update(self.features(rows))
         self.q_stats.update(batch.episode_return[:, None])
         self.steps_stats.update((batch.lengths * self.config.n_agents)[:, None])
 
@@ -148,9 +151,9 @@ class DecomposerBase:
         c = self.config
         mean = self.obs_stats.mean.astype(np.float32)
         std = self.obs_stats.std(c.obs_norm_eps).astype(np.float32)
-        x = (batch.obs[idx] - mean) / std
+        x = (self.features(batch.obs[idx]) - mean) / std
         if c.use_next_obs:
-            x = np.concatenate([x, (batch.next_obs[idx] - mean) / std], axis=-1)
+            x = np.concatenate([x, (self.features(batch.next_obs[idx]) - mean) / std], axis=-1)
         mask = batch.mask[idx]
         actions = np.where(mask[..., None], batch.actions[idx], 0)
         a = torch.nn.functional.one_hot(torch.as_tensor(actions), c.n_actions).float()

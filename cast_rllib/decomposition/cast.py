@@ -46,13 +46,13 @@ class CASTModel(DecomposerBase):
     def __init__(self, config: CASTConfig) -> None:
         super().__init__(config)
         c = config
-        feat_dim = c.obs_dim * (2 if c.use_next_obs else 1)
+        feat_dim = self.features.n_features * (2 if c.use_next_obs else 1)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(c.seed)
             self.phi_trans = TransNetwork(feat_dim, c.n_actions, c.n_agents,
                                           hidden=c.trans_hidden, slope=c.leaky_relu_slope,
                                           zero_output=c.trans_zero_init)
-            self.phi_inv = PhiInv(c, feat_dim, c.rt_normalisation)
+            self.phi_inv = PhiInv(c, feat_dim, c.rt_normalisation, self.features.mask)
         self.opt_trans = torch.optim.Adam(self.phi_trans.parameters(), lr=c.lr_trans)
         self.rt_mean = np.zeros(c.n_agents)
         self.n_fits = 0
@@ -128,7 +128,7 @@ class CASTModel(DecomposerBase):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self._load_base_state(state, ("obs_dim", "n_actions", "n_agents", "use_next_obs",
-                                      "rt_normalisation", "trans_hidden", "prior_hidden",
+                                      "obs_vectors", "rt_normalisation", "trans_hidden", "prior_hidden",
                                       "encoder_hidden", "decoder_hidden"))
         self.phi_trans.load_state_dict(state["phi_trans"])
         self.opt_trans.load_state_dict(state["opt_trans"])

@@ -7,8 +7,10 @@ from dataclasses import dataclass
 from typing import Any
 
 from cast_rllib.configuration import check_keys
+from cast_rllib.decomposition.features import check_obs_vector_eps, check_obs_vectors
 from cast_rllib.decomposition.rt_normalisation import NORMALISATIONS
 
+ORIENT_REFERENCES = ("decoder", "r_tilde")  # CASTConfig.orient_reference
 LATENT_NETWORKS = ("phi_enc", "phi_f")  # the iVAE networks that give a mean of the latent r_t^n
 
 
@@ -82,6 +84,13 @@ class CASTConfig:
     rt_warmup_inv_updates: int = 500
     rt_knots: int = 201  # quantile knots of the rank-Gauss map
     obs_norm_eps: float = 1e-4  # floor of the running std used to standardise observations
+    # Ours: pairs (i, j) of observation dimensions that form a 2-D vector (a relative position,
+    # a velocity); each adds the input feature log(|(o_i, o_j)| + obs_vector_eps) to every
+    # network, masked by C_i * C_j in the iVAE (features.py). Empty = the paper's inputs.
+    # PredatorPreyEnv.observation_vectors() lists Predator-Prey's; benchmarks/README.md 3m: at
+    # N=15 Phi_trans fits Q only with them (held-out R^2 0.04 -> 0.70).
+    obs_vectors: tuple[tuple[int, int], ...] = ()
+    obs_vector_eps: float = 1e-3  # ours: keeps the log finite at |v| = 0
     # Training episodes of each fit that set the per-agent statistics of r_tilde (align_agents'
     # means, rt_normalisation's map) and of the latent (calibrate). Ours; was 4 x batch_size
     # (512) until session 12: re-drawing 512 episodes moved CAST-L's pooled Spearman at N=6 by
@@ -98,6 +107,11 @@ class CASTConfig:
     # Latent orientation: flip each agent's latent so that raising it raises the decoder's
     # team reward sum_n phi_g(r)_n (a label-free way to fix the per-agent sign).
     orient_latent: bool = True
+    # What "raising the latent raises the return" is read from (ours): "decoder" (the slope of
+    # the decoder's team reward) or "r_tilde" (the covariance of agent n's latent mean with its
+    # own Phi_trans output r_tilde_n). At N=15 nonlinear the decoder's slope flipped 12 of 15
+    # agents after the switch to the standardised map (benchmarks/README.md 3m).
+    orient_reference: str = "decoder"
     # Agent alignment (ours): r_tilde and r are identifiable only up to per-agent offsets
     # (offsets summing to 0 leave L_trans unchanged) and per-agent monotone maps. With
     # align_agents, every agent's r_tilde gets the same mean (shifts summing to 0, so the sum
@@ -131,6 +145,9 @@ class CASTConfig:
         if self.reward_network not in LATENT_NETWORKS:
             raise ValueError(f"CASTConfig.reward_network must be one of {LATENT_NETWORKS}, "
                              f"got {self.reward_network!r}")
+        if self.orient_reference not in ORIENT_REFERENCES:
+            raise ValueError(f"CASTConfig.orient_reference must be one of {ORIENT_REFERENCES}, "
+                             f"got {self.orient_reference!r}")
         if self.rt_normalisation not in NORMALISATIONS:
             raise ValueError(f"CASTConfig.rt_normalisation must be one of {NORMALISATIONS}, "
                              f"got {self.rt_normalisation!r}")
@@ -141,6 +158,8 @@ class CASTConfig:
         if not 0.0 <= self.val_fraction < 0.5:
             raise ValueError("CASTConfig.val_fraction must lie in [0, 0.5), "
                              f"got {self.val_fraction}")
+        self.obs_vectors = check_obs_vectors(self.obs_vectors, self.obs_dim, "CASTConfig")
+        check_obs_vector_eps(self.obs_vector_eps, "CASTConfig")
         for name in ("lr_trans", "lr_inv"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"CASTConfig.{name} must be > 0, got {getattr(self, name)!r}")

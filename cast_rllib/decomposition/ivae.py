@@ -10,6 +10,7 @@ their optimiser, the per-agent map ``h`` of ``r_tilde`` onto the iVAE's target s
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -26,7 +27,8 @@ class PhiInv:
 
     The networks are drawn from torch's global RNG at construction (the model seeds it)."""
 
-    def __init__(self, config: CASTConfig, feat_dim: int, normalisation: str) -> None:
+    def __init__(self, config: CASTConfig, feat_dim: int, normalisation: str,
+                 feature_mask: Callable[[torch.Tensor], torch.Tensor] | None = None) -> None:
         c = config
         self.config = config
         self.normalisation = normalisation
@@ -34,7 +36,7 @@ class PhiInv:
             feat_dim, c.obs_dim, c.n_actions, c.n_agents, prior_hidden=c.prior_hidden,
             encoder_hidden=c.encoder_hidden, decoder_hidden=c.decoder_hidden,
             slope=c.leaky_relu_slope, mask_init_logit=c.mask_init_logit,
-            decoder_logvar_init=c.decoder_logvar_init)
+            decoder_logvar_init=c.decoder_logvar_init, feature_mask=feature_mask)
         self.opt = torch.optim.Adam(self.nets.parameters(), lr=c.lr_inv)
         self.normaliser = make_normaliser(normalisation, c.n_agents, c.rt_knots,
                                           c.rt_warmup_inv_updates)
@@ -121,8 +123,7 @@ class PhiInv:
 
     def calibrate(self, inp: Inputs, rt: torch.Tensor, chunk: int = INFERENCE_CHUNK) -> None:
         """Label-free conventions for the latent (``orient_latent``, ``align_agents``): flip
-        agent n's latent if the decoder's team reward ``sum_m phi_g(r)_m`` decreases in it,
-        and standardise each agent's encoder and prior means over ``inp`` (a sample of the fit
+        agent n's latent if the return decreases in it (``_orientation_slope``), and standardise each agent's encoder and prior means over ``inp`` (a sample of the fit
         data, ``config.stats_episodes``), ``chunk`` episodes per forward pass."""
         c = self.config
         real = inp.m.bool()
@@ -137,13 +138,25 @@ class PhiInv:
                 net: (mu[real].mean(dim=0).double().numpy(),
                       np.maximum(mu[real].std(dim=0).double().numpy(), 1e-6))
                 for net, mu in means.items()}
-        mu = means["phi_enc"]
         if c.orient_latent:
-            z = mu.clone().requires_grad_(True)
-            self.nets.decoder(z).sum().backward()
-            slope = (z.grad * inp.m[..., None]).sum(dim=(0, 1)).numpy()
-            self.nets.zero_grad(set_to_none=True)
+            slope = self._orientation_slope(means["phi_enc"], rt, inp.m)
             self.orientation = np.where(slope < 0, -1.0, 1.0)
+
+    def _orientation_slope(self, mu: torch.Tensor, rt: torch.Tensor, m: torch.Tensor
+                           ) -> np.ndarray:
+        """Per agent, a label-free direction of "more return" along its latent mean ``mu``:
+        ``orient_reference = "decoder"``: the slope of the decoder's team reward
+        ``sum_m phi_g(r)_m`` in ``r_n``; ``"r_tilde"``: the covariance of ``mu_n`` with the
+        agent's own Phi_trans output ``r_tilde_n`` (its share of Q, Eq. 4)."""
+        real = m.bool()
+        if self.config.orient_reference == "r_tilde":
+            mu_c, rt_c = mu[real] - mu[real].mean(0), rt[real] - rt[real].mean(0)
+            return (mu_c * rt_c).sum(dim=0).double().numpy()
+        z = mu.clone().requires_grad_(True)
+        self.nets.decoder(z).sum().backward()
+        slope = (z.grad * m[..., None]).sum(dim=(0, 1)).numpy()
+        self.nets.zero_grad(set_to_none=True)
+        return slope
 
     # ------------------------------------------------------------------ state
     def params_state(self) -> dict[str, torch.Tensor]:

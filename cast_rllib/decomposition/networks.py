@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import torch
 from torch import nn
@@ -63,9 +64,10 @@ class InvNetworks(nn.Module):
     def __init__(self, feat_dim: int, obs_dim: int, n_actions: int, n_agents: int, *,
                  prior_hidden: tuple[int, ...], encoder_hidden: tuple[int, ...],
                  decoder_hidden: tuple[int, ...], slope: float, mask_init_logit: float,
-                 decoder_logvar_init: float) -> None:
+                 decoder_logvar_init: float,
+                 feature_mask: Callable[[torch.Tensor], torch.Tensor] | None = None) -> None:
         super().__init__()
-        self.obs_dim = obs_dim
+        self.feature_mask = feature_mask  # C [N, D] -> the mask of the features (features.py)
         ctx = feat_dim + n_actions + n_agents
         self.phi_cau = nn.Parameter(torch.full((n_agents, obs_dim), float(mask_init_logit)))
         self.phi_f = mlp(ctx, prior_hidden, 2, slope)
@@ -75,8 +77,11 @@ class InvNetworks(nn.Module):
 
     def masked_context(self, x: torch.Tensor, a: torch.Tensor, e: torch.Tensor,
                        c: torch.Tensor) -> torch.Tensor:
-        """``[C^n * x, a, e]``; the mask ``c [N, D]`` applies to each D-block of ``x``."""
-        reps = x.shape[-1] // self.obs_dim
+        """``[C^n * x, a, e]``; the mask ``c [N, D]`` (extended to the observation features,
+        if any) applies to each feature block of ``x`` (observation, next observation)."""
+        if self.feature_mask is not None:
+            c = self.feature_mask(c)
+        reps = x.shape[-1] // c.shape[-1]
         return torch.cat([x * c.repeat(1, reps), a, e], dim=-1)
 
     def prior(self, ctx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -39,6 +39,7 @@ from torch import nn
 from cast_rllib.configuration import check_keys
 from cast_rllib.decomposition.base import DecomposerBase, Inputs
 from cast_rllib.decomposition.batch import TrajectoryBatch
+from cast_rllib.decomposition.features import check_obs_vector_eps, check_obs_vectors
 
 
 @dataclass
@@ -64,6 +65,8 @@ class STASConfig:
     eval_seed: int = 12345  # ours
     use_next_obs: bool = False  # ours (as in CASTConfig)
     obs_norm_eps: float = 1e-4
+    obs_vectors: tuple[tuple[int, int], ...] = ()  # ours: as CASTConfig.obs_vectors
+    obs_vector_eps: float = 1e-3
     val_fraction: float = 0.0  # STAS keeps the last state (no held-out selection)
     val_max_episodes: int | None = None  # as CASTConfig (unused while val_fraction is 0)
     # As CASTConfig.align_agents: per-agent offsets summing to 0 (invisible to the loss)
@@ -78,6 +81,8 @@ class STASConfig:
                 raise ValueError(f"STASConfig.{name} must be a positive integer, got {value!r}")
         if self.embed_dim % self.n_heads:
             raise ValueError("STASConfig.embed_dim must be divisible by n_heads")
+        self.obs_vectors = check_obs_vectors(self.obs_vectors, self.obs_dim, "STASConfig")
+        check_obs_vector_eps(self.obs_vector_eps, "STASConfig")
         if self.sign not in (1, -1):
             raise ValueError(f"STASConfig.sign must be +1 or -1, got {self.sign!r}")
 
@@ -136,7 +141,7 @@ class STASModel(DecomposerBase):
 
     def __init__(self, config: STASConfig) -> None:
         super().__init__(config)
-        feat = config.obs_dim * (2 if config.use_next_obs else 1)
+        feat = self.features.n_features * (2 if config.use_next_obs else 1)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed)
             self.net = STASNetwork(config, feat)
@@ -206,7 +211,8 @@ class STASModel(DecomposerBase):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self._load_base_state(state, ("obs_dim", "n_actions", "n_agents", "embed_dim",
-                                      "n_layers", "n_heads", "max_len", "use_next_obs"))
+                                      "n_layers", "n_heads", "max_len", "use_next_obs",
+                                      "obs_vectors"))
         self.net.load_state_dict(state["net"])
         self.opt.load_state_dict(state["opt"])
         self.updates = state["updates"]

@@ -93,6 +93,13 @@ class PredatorPreyEnv(ParallelEnv):
     def action_space(self, agent: str) -> spaces.Space:
         return self.action_spaces[agent]
 
+    def observation_vectors(self) -> tuple[tuple[int, int], ...]:
+        """The ``(x, y)`` dimension pairs of a predator's observation: its velocity and
+        position, the landmarks' and other agents' relative positions and the prey's
+        velocities (everything but the time and agent-index features), for
+        ``CASTConfig.obs_vectors``."""
+        return tuple((2 * k, 2 * k + 1) for k in range(self.spec.predator_obs_dim // 2))
+
     # ----------------------------------------------------------------- state
     def get_state(self) -> dict[str, np.ndarray]:
         """Copies of all positions/velocities, each of shape ``(k, 2)``."""
