@@ -15,7 +15,8 @@ it is fitted (progressive validation), averaged over the chunks since the last r
 run can be continued in pieces (a resumed stream starts after the last chunk it fitted).
 ``--inv-fits K`` then fits the iVAE on top of the final Phi_trans (``K`` fits of
 ``--inv-updates`` on ``--inv-episodes`` fresh episodes, held-out selection on) and prints
-section 3's columns after each fit (benchmarks/README.md 3l).
+section 3's columns after each fit (benchmarks/README.md 3l). ``--obs-vectors`` adds the
+observation's 2-D vectors to the config (``CASTConfig.obs_vectors``, 3m).
 
     python benchmarks/trans_probe.py --agents 15 --episodes 80000 --updates 2000 \\
         --config '{"val_fraction": 0.0}'
