@@ -26,8 +26,8 @@ STATS_CHUNK = 1024  # episodes per update of the observation statistics
 
 
 class Inputs:
-    """Torch inputs of a set of episodes: standardised observation features ``x``, one-hot ``a``/``e``, mask ``m``,
-    scaled target ``q``."""
+    """Torch inputs of a set of episodes: standardised observation features ``x``, one-hot
+    ``a``/``e``, mask ``m``, scaled target ``q``."""
 
     def __init__(self, x: torch.Tensor, a: torch.Tensor, e: torch.Tensor, m: torch.Tensor,
                  q: torch.Tensor) -> None:

@@ -128,8 +128,8 @@ class CASTModel(DecomposerBase):
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self._load_base_state(state, ("obs_dim", "n_actions", "n_agents", "use_next_obs",
-                                      "obs_vectors", "rt_normalisation", "trans_hidden", "prior_hidden",
-                                      "encoder_hidden", "decoder_hidden"))
+                                      "obs_vectors", "rt_normalisation", "trans_hidden",
+                                      "prior_hidden", "encoder_hidden", "decoder_hidden"))
         self.phi_trans.load_state_dict(state["phi_trans"])
         self.opt_trans.load_state_dict(state["opt_trans"])
         self.phi_inv.load_state_dict(state["phi_inv"])

@@ -104,8 +104,8 @@ class CASTConfig:
     # the buffer (N=6, 80k episodes: 8k held out), the unscored ones stay out of training.
     val_max_episodes: int | None = None
     select_every: int = 20  # evaluate held-out losses every this many updates
-    # Latent orientation: flip each agent's latent so that raising it raises the decoder's
-    # team reward sum_n phi_g(r)_n (a label-free way to fix the per-agent sign).
+    # Latent orientation: flip each agent's latent so that raising it raises the return, as
+    # read by orient_reference (a label-free way to fix the per-agent sign).
     orient_latent: bool = True
     # What "raising the latent raises the return" is read from (ours): "decoder" (the slope of
     # the decoder's team reward) or "r_tilde" (the covariance of agent n's latent mean with its

@@ -123,8 +123,9 @@ class PhiInv:
 
     def calibrate(self, inp: Inputs, rt: torch.Tensor, chunk: int = INFERENCE_CHUNK) -> None:
         """Label-free conventions for the latent (``orient_latent``, ``align_agents``): flip
-        agent n's latent if the return decreases in it (``_orientation_slope``), and standardise each agent's encoder and prior means over ``inp`` (a sample of the fit
-        data, ``config.stats_episodes``), ``chunk`` episodes per forward pass."""
+        agent n's latent if the return decreases in it (``_orientation_slope``), and
+        standardise each agent's encoder and prior means over ``inp`` (a sample of the fit data,
+        ``config.stats_episodes``), ``chunk`` episodes per forward pass."""
         c = self.config
         real = inp.m.bool()
         parts = list(zip(inp.chunks(chunk), rt.split(chunk)))
