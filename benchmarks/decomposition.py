@@ -185,7 +185,8 @@ def main() -> None:
         # R^2 <= 0), ~1 hour on one core; select_every 100 there, as the held-out split is 8k
         # episodes. N=15 is still scaled down to ~15 minutes (R^2 < 0; 40k episodes and
         # 5000/1500 updates, ~40 min, also left R^2 < 0, and at 80k episodes Phi_trans overfits
-        # before its held-out R^2 passes ~0.05, README 3i-3j).
+        # before its held-out R^2 passes ~0.05, README 3i-3j). With --obs-vectors Phi_trans
+        # fits Q at N=15 on a stream of fresh episodes (trans_probe.py --stream, README 3m).
         plan = {3: (14000, 8000, 3000, 20), 6: (80000, 10000, 3000, 100), 15: (2000, 1000, 500, 20)}
         wanted = {int(n) for n in args.agents.split(",")}
         for n, (episodes, trans, inv, select_every) in plan.items():
