@@ -151,8 +151,8 @@ class PhiInv:
         agent's own Phi_trans output ``r_tilde_n`` (its share of Q, Eq. 4)."""
         real = m.bool()
         if self.config.orient_reference == "r_tilde":
-            mu_c, rt_c = mu[real] - mu[real].mean(0), rt[real] - rt[real].mean(0)
-            return (mu_c * rt_c).sum(dim=0).double().numpy()
+            mu_r, rt_r = mu[real], rt[real]
+            return ((mu_r - mu_r.mean(0)) * (rt_r - rt_r.mean(0))).sum(dim=0).double().numpy()
         z = mu.clone().requires_grad_(True)
         self.nets.decoder(z).sum().backward()
         slope = (z.grad * m[..., None]).sum(dim=(0, 1)).numpy()
