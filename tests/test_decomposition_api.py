@@ -387,11 +387,15 @@ def test_obs_vectors_add_log_lengths_masked_by_both_dimensions() -> None:
 
 
 def test_r_tilde_orientation_follows_each_agents_transformed_reward() -> None:
-    """orient_reference="r_tilde": every agent's redistributed latent covaries positively with
-    its own Phi_trans output on the fit data, whatever sign the fit gave the latent."""
+    """orient_reference="r_tilde" (the default): every agent's redistributed latent covaries
+    positively with its own Phi_trans output on the fit data, whatever sign the fit gave the
+    latent; the "decoder" rule stays selectable and reads the sign differently on this seed."""
     batch, _ = _small()
-    model = _model(orient_reference="r_tilde")
+    model = _model()
     model.fit(batch, trans_steps=20, inv_steps=20)
+    decoder = _model(orient_reference="decoder")
+    decoder.fit(batch, trans_steps=20, inv_steps=20)
+    assert (decoder.phi_inv.orientation != model.phi_inv.orientation).any()
     rt, r = model.transformed_rewards(batch), model.individual_rewards(batch)
     real = batch.mask
     cov = ((r[real] - r[real].mean(0)) * (rt[real] - rt[real].mean(0))).mean(0)

@@ -109,9 +109,10 @@ class CASTConfig:
     orient_latent: bool = True
     # What "raising the latent raises the return" is read from (ours): "decoder" (the slope of
     # the decoder's team reward) or "r_tilde" (the covariance of agent n's latent mean with its
-    # own Phi_trans output r_tilde_n). At N=15 nonlinear the decoder's slope flipped 12 of 15
-    # agents after the switch to the standardised map (benchmarks/README.md 3m).
-    orient_reference: str = "decoder"
+    # own Phi_trans output r_tilde_n). Default "r_tilde": at N=15 nonlinear the decoder's slope
+    # flipped 12 of 15 agents after the switch to the standardised map, the r_tilde rule none;
+    # at N=3 and N=6 both rules gave identical rows (benchmarks/README.md 3m).
+    orient_reference: str = "r_tilde"
     # Agent alignment (ours): r_tilde and r are identifiable only up to per-agent offsets
     # (offsets summing to 0 leave L_trans unchanged) and per-agent monotone maps. With
     # align_agents, every agent's r_tilde gets the same mean (shifts summing to 0, so the sum
