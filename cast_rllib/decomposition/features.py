@@ -23,10 +23,10 @@ def check_obs_vectors(vectors: Sequence[Sequence[int]], obs_dim: int, owner: str
     """``vectors`` as a tuple of ``(i, j)`` pairs of distinct dimensions in ``[0, obs_dim)``;
     anything else raises ``ValueError`` naming ``owner.obs_vectors``."""
     out = []
-    for pair in vectors:
-        ok = (isinstance(pair, (tuple, list)) and len(pair) == 2
-              and all(isinstance(i, int) and not isinstance(i, bool) and 0 <= i < obs_dim
-                      for i in pair) and pair[0] != pair[1])
+    for pair in vectors:  # Python or numpy integers, e.g. the rows of an integer array
+        ok = (isinstance(pair, (tuple, list, np.ndarray)) and len(pair) == 2
+              and all(isinstance(i, (int, np.integer)) and not isinstance(i, bool)
+                      and 0 <= i < obs_dim for i in pair) and pair[0] != pair[1])
         if not ok:
             raise ValueError(f"{owner}.obs_vectors: each entry must be a pair of two distinct "
                              f"observation dimensions in [0, {obs_dim}), got {pair!r}")
