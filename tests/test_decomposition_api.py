@@ -385,7 +385,7 @@ def test_obs_vectors_add_log_lengths_masked_by_both_dimensions() -> None:
     clone.load_state_dict(model.state_dict())
     np.testing.assert_array_equal(clone.individual_rewards(batch), model.individual_rewards(batch))
     from_array = _model(obs_vectors=np.array([[0, 1], [3, 2]]), use_next_obs=True).config
-    assert from_array.obs_vectors == ((0, 1), (3, 2))  # numpy rows and integers, stored as Python ints
+    assert from_array.obs_vectors == ((0, 1), (3, 2))  # numpy rows, Python ints
     assert all(type(i) is int for pair in from_array.obs_vectors for i in pair)
 
 
