@@ -7,7 +7,8 @@
    without ``use_next_obs``: pooled |Spearman| on held-out episodes of CAST (latent r) and CAST-L
    (Phi_trans's r_tilde) against the true individual reward, and the causal-mask AUROC; beside
    them the |Spearman| of the *true* transformed reward g(r)_n (the most CAST-L can reach: a
-   perfect Phi_trans; CAST can reach 1).
+   perfect Phi_trans; CAST can reach 1). With ``--obs-vectors`` the N=15 row trains on a stream
+   of fresh episodes (benchmarks/streaming.py) instead of a fixed buffer.
 4. N=3 nonlinear: Spearman vs number of training episodes.
 5. STAS beside CAST on the same data and budget (synthetic and N=3 env episodes), and the fit
    throughput ratio CAST / STAS.
@@ -31,6 +32,10 @@ from cast_rllib.decomposition import (CASTConfig, CASTModel, STASConfig, STASMod
 from cast_rllib.decomposition.metrics import causal_mask_auroc, return_r2, spearman
 from cast_rllib.decomposition.synthetic import collect_env_episodes, synthetic_batch
 from cast_rllib.envs import PredatorPreyEnv
+from streaming import StreamSpec, ivae_stage, stream  # benchmarks/streaming.py
+
+STREAM_CHUNK = 2000  # episodes per fresh chunk of a streamed row
+INV_EPISODES = 20000  # fresh episodes of a streamed row's iVAE stage
 
 
 def fit_throughput(n_agents: int, batch_size: int = 512, steps: int = 10) -> tuple[float, float]:
@@ -69,17 +74,44 @@ def evaluate(model: CASTModel, test: TrajectoryBatch, truth) -> tuple[float, flo
     return cast, cast_f, cast_l, auroc, r2, "/".join(f"{v:+.2f}" for v in rho)
 
 
+def _cast(data: TrajectoryBatch, use_next_obs: bool, seed: int, batch_size: int,
+          options: dict) -> CASTModel:
+    return CASTModel(CASTConfig(obs_dim=data.obs_dim, n_actions=5, n_agents=data.n_agents,
+                                seed=seed, batch_size=batch_size, use_next_obs=use_next_obs,
+                                **options))
+
+
 def fit_and_evaluate(train, test, truth, trans_steps: int, inv_steps: int, chunks: int = 4,
                      use_next_obs: bool = False, seed: int = 0, batch_size: int = 128,
                      options: dict | None = None):
-    model = CASTModel(CASTConfig(obs_dim=train.obs_dim, n_actions=5, n_agents=train.n_agents,
-                                 seed=seed, batch_size=batch_size, use_next_obs=use_next_obs,
-                                 **(options or {})))
+    model = _cast(train, use_next_obs, seed, batch_size, options or {})
     start = time.perf_counter()
     for _ in range(chunks):
         model.fit(train, trans_steps=trans_steps // chunks, inv_steps=inv_steps // chunks)
     seconds = time.perf_counter() - start
     return (*evaluate(model, test, truth), seconds)
+
+
+def stream_fit_and_evaluate(spec: StreamSpec, test, truth, episodes: int, trans_steps: int,
+                            inv_steps: int, inv_episodes: int, chunks: int = 4, seed: int = 0,
+                            batch_size: int = 128, options: dict | None = None):
+    """``fit_and_evaluate``'s row from fresh episodes (streaming.py): Phi_trans on
+    ``episodes // spec.chunk`` chunks, each fitted once with an equal share of ``trans_steps``
+    (held-out selection off), then the iVAE on ``inv_episodes`` fresh episodes in ``chunks``
+    fits (selection on). The seconds include waiting for rollouts."""
+    options = options or {}
+    model = _cast(test, spec.next_obs, seed, batch_size, {**options, "val_fraction": 0.0})
+    n_chunks = max(1, episodes // spec.chunk)
+    start = time.perf_counter()
+    source = stream(spec)
+    for _ in range(n_chunks):
+        _, chunk = next(source)
+        model.fit(chunk, trans_steps=max(1, trans_steps // n_chunks), inv_steps=0)
+    source.close()
+    staged, train = ivae_stage(model, spec, inv_episodes, options.get("select_every", 50))
+    for _ in range(chunks):
+        staged.fit(train, trans_steps=0, inv_steps=inv_steps // chunks)
+    return (*evaluate(staged, test, truth), time.perf_counter() - start)
 
 
 def stas_vs_cast(train, test, truth, updates: int, batch_size: int = 128) -> tuple:
@@ -186,28 +218,46 @@ def main() -> None:
         # episodes. N=15 is still scaled down to ~15 minutes (R^2 < 0; 40k episodes and
         # 5000/1500 updates, ~40 min, also left R^2 < 0, and at 80k episodes Phi_trans overfits
         # before its held-out R^2 passes ~0.05, README 3i-3j). With --obs-vectors Phi_trans
-        # fits Q at N=15 on a stream of fresh episodes (trans_probe.py --stream, README 3m).
+        # fits Q at N=15 on a stream of fresh episodes (trans_probe.py --stream, README 3m):
+        # there, the row streams 300k episodes (150 chunks of 2000, 20 Phi_trans updates each,
+        # ~65 min on one core; the R^2 still rose at 1800 updates) and fits the iVAE on 20k
+        # more (4 x 500 updates, select_every 50).
         plan = {3: (14000, 8000, 3000, 20), 6: (80000, 10000, 3000, 100), 15: (2000, 1000, 500, 20)}
+        stream_plan = {15: (300000, 3000, 2000, 50)}  # with --obs-vectors
         wanted = {int(n) for n in args.agents.split(",")}
-        for n, (episodes, trans, inv, select_every) in plan.items():
+        for n in plan:
             if n not in wanted:
                 continue
+            streamed = args.obs_vectors and n in stream_plan
+            episodes, trans, inv, select_every = (stream_plan if streamed else plan)[n]
             if args.budget:
                 episodes, trans, inv = args.budget
             episodes, trans, inv = int(episodes * s), int(trans * s), int(inv * s)
             wants_next = args.next_obs != "off" or "4" in args.sections
             for variant in args.variants.split(","):
-                train, test, truth = env_data(episodes, n, variant, args.prey, wants_next)
+                if streamed:
+                    test, truth = test_data(n, variant, args.prey, wants_next)
+                else:
+                    train, test, truth = env_data(episodes, n, variant, args.prey, wants_next)
                 settings = {"both": (False, True), "on": (True,), "off": (False,)}[args.next_obs]
                 ceiling = abs(spearman(truth.transformed, truth.individual, test.mask))
                 for next_obs in settings:
                     if "3" not in args.sections:
                         continue
-                    cast, cast_f, cast_l, auroc, r2, agents, secs = fit_and_evaluate(
-                        train, test, truth, trans, inv, use_next_obs=next_obs, seed=args.seed,
-                        options=with_obs_vectors({"select_every": select_every,
-                                                  **args.decomposer}, n, args.obs_vectors))
-                    print(f"| {n} | {variant} | {episodes} | {trans}/{inv} | {next_obs} "
+                    options = with_obs_vectors({"select_every": select_every, **args.decomposer},
+                                               n, args.obs_vectors)
+                    if streamed:
+                        cast, cast_f, cast_l, auroc, r2, agents, secs = stream_fit_and_evaluate(
+                            StreamSpec(n, variant, STREAM_CHUNK, next_obs, args.prey), test,
+                            truth, episodes, trans, inv, int(INV_EPISODES * s),
+                            seed=args.seed, options=options)
+                        shown = f"{episodes} + {int(INV_EPISODES * s)} (stream)"
+                    else:
+                        cast, cast_f, cast_l, auroc, r2, agents, secs = fit_and_evaluate(
+                            train, test, truth, trans, inv, use_next_obs=next_obs,
+                            seed=args.seed, options=options)
+                        shown = str(episodes)
+                    print(f"| {n} | {variant} | {shown} | {trans}/{inv} | {next_obs} "
                           f"| {cast:.3f} | {cast_f:.3f} | {cast_l:.3f} | {ceiling:.3f} "
                           f"| {auroc:.3f} | {r2:.3f} | {agents} | {secs:.0f} |", flush=True)
                 if n == 3 and variant == "nonlinear" and "4" in args.sections:

@@ -27,59 +27,24 @@ observation's 2-D vectors to the config (``CASTConfig.obs_vectors``, 3m).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
-import multiprocessing as mp
 import os
 import time
-from collections.abc import Iterator
 
 import numpy as np
 import torch
 
-from cast_rllib.connectors.background_fit import PARENT_POLL_SECONDS, exit_with_parent
-from cast_rllib.decomposition import CASTConfig, CASTModel, TrajectoryBatch
+from cast_rllib.decomposition import CASTConfig, CASTModel
 from cast_rllib.decomposition.metrics import return_r2, spearman
-from cast_rllib.decomposition.synthetic import collect_env_episodes
-# benchmarks/decomposition.py: section 3's data and columns
+# benchmarks/decomposition.py: section 3's data and columns; streaming.py: the fresh chunks
 from decomposition import env_data, evaluate, test_data, with_obs_vectors
-
-STREAM_SEED = 1000  # chunk k of a stream is rolled out with seed STREAM_SEED + k
-INV_SEED = 5000  # the iVAE stage's fresh episodes
+from streaming import StreamSpec, ivae_stage, stream
 
 
-def _rollouts(n: int, variant: str, chunk: int, next_obs: bool, indices: range, queue,
-              parent: int) -> None:
-    """Producer process: put (k, chunk k) for every k of ``indices`` on ``queue`` until the
-    probe (process ``parent``) is gone, however it ended."""
-    exit_with_parent(parent, PARENT_POLL_SECONDS)
-    torch.set_num_threads(1)
-    for k in indices:
-        batch, _ = collect_env_episodes(chunk, seed=STREAM_SEED + k, n_predators=n,
-                                        variant=variant, prey_policy="random",
-                                        keep_next_obs=next_obs)
-        queue.put((k, batch))
-
-
-def stream(args, first_chunk: int) -> Iterator[tuple[int, TrajectoryBatch]]:
-    """(chunk index, fresh chunk) from ``args.producers`` spawned processes; chunk ``k`` (from
-    ``first_chunk`` on) is rolled out with seed ``STREAM_SEED + k``, in the order the producers
-    finish them; they end with the generator."""
-    ctx = mp.get_context("spawn")
-    queue = ctx.Queue(maxsize=2 + args.producers)
-    step = args.producers
-    procs = [ctx.Process(target=_rollouts, daemon=True,
-                         args=(args.agents, args.variant, args.stream, args.next_obs,
-                               range(first_chunk + j, 2**31, step), queue, os.getpid()))
-             for j in range(step)]
-    for proc in procs:
-        proc.start()
-    try:
-        while True:
-            yield queue.get()
-    finally:
-        for proc in procs:
-            proc.terminate()
+def _spec(args) -> StreamSpec:
+    """The probe's fresh episodes: ``--stream``-episode chunks of random-policy episodes."""
+    return StreamSpec(args.agents, args.variant, args.stream, args.next_obs,
+                      producers=args.producers)
 
 
 def _save(path: str, model: CASTModel, next_chunk: int, episodes: int) -> None:
@@ -102,7 +67,7 @@ def trans_curve(model: CASTModel, args, train, test, truth) -> None:
     print("| updates | episodes | train R^2 | held-out R^2 | CAST-L | s/update |\n"
           "|---|---|---|---|---|---|")
     seen = None if train is None else train.select(np.arange(min(1000, args.episodes)))
-    chunks = stream(args, next_chunk) if args.stream else None
+    chunks = stream(_spec(args), next_chunk) if args.stream else None
     done, fresh, start = 0, [], time.perf_counter()
     rows_every = args.every * (args.rows_every if args.stream else 1)
     while (time.perf_counter() - start < args.minutes * 60) if args.stream else done < args.updates:
@@ -133,12 +98,7 @@ def trans_curve(model: CASTModel, args, train, test, truth) -> None:
 
 def inv_stage(model: CASTModel, args, test, truth) -> None:
     """The iVAE on the final Phi_trans (which stays frozen), section 3's columns per fit."""
-    config = dataclasses.replace(model.config, val_fraction=0.1, select_every=50)
-    staged = CASTModel(config)
-    staged.load_state_dict(model.state_dict())
-    train, _ = collect_env_episodes(args.inv_episodes, seed=INV_SEED, n_predators=args.agents,
-                                    variant=args.variant, prey_policy="random",
-                                    keep_next_obs=args.next_obs)
+    staged, train = ivae_stage(model, _spec(args), args.inv_episodes)
     print(f"\niVAE on the final Phi_trans: {args.inv_episodes} fresh episodes\n\n"
           "| fit | CAST | CAST phi_f | CAST-L | mask AUROC | Phi_trans R^2 "
           "| CAST per agent (signed) | s |\n|---|---|---|---|---|---|---|---|")
