@@ -36,6 +36,9 @@ from streaming import StreamSpec, ivae_stage, stream  # benchmarks/streaming.py
 
 STREAM_CHUNK = 2000  # episodes per fresh chunk of a streamed row
 INV_EPISODES = 20000  # fresh episodes of a streamed row's iVAE stage
+# A streamed row fits the iVAE on a finished Phi_trans, where rank-Gauss r_tilde works and the
+# standardised map finds little (README 3e at N=3 and N=6, 3n at N=15); --decomposer overrides.
+STREAM_OPTIONS = {"rt_normalisation": "rank_gauss"}
 
 
 def fit_throughput(n_agents: int, batch_size: int = 512, steps: int = 10) -> tuple[float, float]:
@@ -244,8 +247,9 @@ def main() -> None:
                 for next_obs in settings:
                     if "3" not in args.sections:
                         continue
-                    options = with_obs_vectors({"select_every": select_every, **args.decomposer},
-                                               n, args.obs_vectors)
+                    options = with_obs_vectors({"select_every": select_every,
+                                                **(STREAM_OPTIONS if streamed else {}),
+                                                **args.decomposer}, n, args.obs_vectors)
                     if streamed:
                         cast, cast_f, cast_l, auroc, r2, agents, secs = stream_fit_and_evaluate(
                             StreamSpec(n, variant, STREAM_CHUNK, next_obs, args.prey), test,

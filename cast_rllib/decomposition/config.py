@@ -77,6 +77,9 @@ class CASTConfig:
     # 0.80 vs <= 0.37, linear 0.86 vs 0.82), and no label-free score chooses between them (3e,
     # 3f). The scheduled map beats both at N=3 (nonlinear 0.92, linear 0.96) and the
     # standardised one at N=6 nonlinear (0.75 vs 0.37; rank-Gauss alone 0.80, CAST-L 0.79) (3g).
+    # That is for Algorithm 1's alternation (the iVAE trains beside a still-rough Phi_trans, as
+    # in the RLlib connector); on a finished Phi_trans use "rank_gauss" (3e: N=3 and N=6; 3n:
+    # N=15, where the switch to standardised dropped CAST 0.72 -> 0.50).
     rt_normalisation: str = "rank_gauss_then_standardise"
     # iVAE updates on the rank-Gauss map before the switch (ours; in 3g the switch came after
     # one 750-update fit at N=3 and after 500 updates at N=6). It happens at the start of the
