@@ -99,17 +99,20 @@ def stream_fit_and_evaluate(spec: StreamSpec, test, truth, episodes: int, trans_
                             inv_steps: int, inv_episodes: int, chunks: int = 4, seed: int = 0,
                             batch_size: int = 128, options: dict | None = None):
     """``fit_and_evaluate``'s row from fresh episodes (streaming.py): Phi_trans on
-    ``episodes // spec.chunk`` chunks, each fitted once with an equal share of ``trans_steps``
-    (held-out selection off), then the iVAE on ``inv_episodes`` fresh episodes in ``chunks``
-    fits (selection on). The seconds include waiting for rollouts."""
+    ``n = episodes // spec.chunk`` chunks, each fitted once with an equal share of
+    ``trans_steps`` (the first ``trans_steps % n`` chunks one update more, so all of them are
+    done; held-out selection off), then the iVAE on ``inv_episodes`` fresh episodes in
+    ``chunks`` fits (selection on). The seconds include waiting for rollouts."""
     options = options or {}
     model = _cast(test, spec.next_obs, seed, batch_size, {**options, "val_fraction": 0.0})
     n_chunks = max(1, episodes // spec.chunk)
     start = time.perf_counter()
+    per_chunk, extra = divmod(trans_steps, n_chunks)
     source = stream(spec)
-    for _ in range(n_chunks):
+    for i in range(n_chunks):
         _, chunk = next(source)
-        model.fit(chunk, trans_steps=max(1, trans_steps // n_chunks), inv_steps=0)
+        if per_chunk + (i < extra):
+            model.fit(chunk, trans_steps=per_chunk + (i < extra), inv_steps=0)
     source.close()
     staged, train = ivae_stage(model, spec, inv_episodes, options.get("select_every", 50))
     for _ in range(chunks):
@@ -224,7 +227,7 @@ def main() -> None:
         # fits Q at N=15 on a stream of fresh episodes (trans_probe.py --stream, README 3m):
         # there, the row streams 300k episodes (150 chunks of 2000, 20 Phi_trans updates each,
         # ~65 min on one core; the R^2 still rose at 1800 updates) and fits the iVAE on 20k
-        # more (4 x 500 updates, select_every 50).
+        # more (4 x 500 updates, select_every 50); --next-obs both streams it twice.
         plan = {3: (14000, 8000, 3000, 20), 6: (80000, 10000, 3000, 100), 15: (2000, 1000, 500, 20)}
         stream_plan = {15: (300000, 3000, 2000, 50)}  # with --obs-vectors
         wanted = {int(n) for n in args.agents.split(",")}
