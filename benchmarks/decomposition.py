@@ -225,11 +225,12 @@ def main() -> None:
         # 5000/1500 updates, ~40 min, also left R^2 < 0, and at 80k episodes Phi_trans overfits
         # before its held-out R^2 passes ~0.05, README 3i-3j). With --obs-vectors Phi_trans
         # fits Q at N=15 on a stream of fresh episodes (trans_probe.py --stream, README 3m):
-        # there, the row streams 300k episodes (150 chunks of 2000, 20 Phi_trans updates each,
-        # ~65 min on one core; the R^2 still rose at 1800 updates) and fits the iVAE on 20k
-        # more (4 x 500 updates, select_every 50); --next-obs both streams it twice.
+        # there, the row streams 450k episodes (225 chunks of 2000, 20 Phi_trans updates each,
+        # ~90 min on one core: model seed 0 fitted the catches by ~1500 updates, seed 1 only
+        # between 3300 and 3900, README 3o) and fits the iVAE on 20k more (4 x 500 updates,
+        # select_every 50); --next-obs both streams it twice.
         plan = {3: (14000, 8000, 3000, 20), 6: (80000, 10000, 3000, 100), 15: (2000, 1000, 500, 20)}
-        stream_plan = {15: (300000, 3000, 2000, 50)}  # with --obs-vectors
+        stream_plan = {15: (450000, 4500, 2000, 50)}  # with --obs-vectors
         wanted = {int(n) for n in args.agents.split(",")}
         for n in plan:
             if n not in wanted:
