@@ -150,7 +150,8 @@ class PhiInv:
         ``sum_m phi_g(r)_m`` in ``r_n``; ``"r_tilde"``: the covariance of ``mu_n`` with the
         agent's own Phi_trans output ``r_tilde_n`` (its share of Q, Eq. 4)."""
         if self.config.orient_reference == "r_tilde":
-            mu_r, rt_r = mu[m.bool()], rt[m.bool()]
+            real = m.bool()
+            mu_r, rt_r = mu[real], rt[real]
             return ((mu_r - mu_r.mean(0)) * (rt_r - rt_r.mean(0))).sum(dim=0).double().numpy()
         z = mu.clone().requires_grad_(True)
         self.nets.decoder(z).sum().backward()
