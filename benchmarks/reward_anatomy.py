@@ -49,10 +49,9 @@ def anatomy(model: CASTModel, test, truth) -> dict[str, float]:
         "R^2": return_r2(rt, test.episode_return, mask),
         "pooled": spearman(rt, r, mask),
         "per agent": float(np.mean(spearman(rt, r, mask, per_agent=True))),
-        "non-catch": spearman(rt[rest][None, :, None], r[rest][None, :, None]),
-        "catch AUROC": causal_mask_auroc(rt[real], catch[real]),
-        "vs g(r) non-catch": spearman(rt[rest][None, :, None],
-                                      truth.transformed[rest][None, :, None]),
+        "non-catch": spearman(rt[rest], r[rest]),
+        "catch AUROC": causal_mask_auroc(rt[real], catch[real]),  # any scores vs a truth mask
+        "vs g(r) non-catch": spearman(rt[rest], truth.transformed[rest]),
     }
 
 
