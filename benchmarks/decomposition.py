@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -86,12 +87,19 @@ def _cast(data: TrajectoryBatch, use_next_obs: bool, seed: int, batch_size: int,
 
 def fit_and_evaluate(train, test, truth, trans_steps: int, inv_steps: int, chunks: int = 4,
                      use_next_obs: bool = False, seed: int = 0, batch_size: int = 128,
-                     options: dict | None = None):
+                     options: dict | None = None, trace: Callable | None = None):
+    """``chunks`` interleaved fits (Algorithm 1), then :func:`evaluate`'s columns and the fit
+    seconds; ``trace(trans_done, inv_done, columns)`` is called after every fit but the last
+    (``--trace``; its evaluation is not counted in the seconds)."""
     model = _cast(train, use_next_obs, seed, batch_size, options or {})
-    start = time.perf_counter()
-    for _ in range(chunks):
+    seconds = 0.0
+    for k in range(1, chunks + 1):
+        start = time.perf_counter()
         model.fit(train, trans_steps=trans_steps // chunks, inv_steps=inv_steps // chunks)
-    seconds = time.perf_counter() - start
+        seconds += time.perf_counter() - start
+        if trace is not None and k < chunks:
+            trace(k * (trans_steps // chunks), k * (inv_steps // chunks),
+                  evaluate(model, test, truth))
     return (*evaluate(model, test, truth), seconds)
 
 
@@ -183,6 +191,8 @@ def main() -> None:
                     "(the data seeds stay fixed)")
     ap.add_argument("--obs-vectors", action="store_true", help="section 3: log lengths of the "
                     "observation's 2-D vectors as extra inputs (CASTConfig.obs_vectors)")
+    ap.add_argument("--trace", action="store_true", help="section 3 (fixed buffer): a row "
+                    "after every interleaved fit too (Spearman vs fitting steps)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     s = args.scale
@@ -254,20 +264,26 @@ def main() -> None:
                     options = with_obs_vectors({"select_every": select_every,
                                                 **(STREAM_OPTIONS if streamed else {}),
                                                 **args.decomposer}, n, args.obs_vectors)
+                    def row(shown: str, updates: str, columns: tuple, secs: str) -> None:
+                        cast, cast_f, cast_l, auroc, r2, agents = columns
+                        print(f"| {n} | {variant} | {shown} | {updates} | {next_obs} "
+                              f"| {cast:.3f} | {cast_f:.3f} | {cast_l:.3f} | {ceiling:.3f} "
+                              f"| {auroc:.3f} | {r2:.3f} | {agents} | {secs} |", flush=True)
+
                     if streamed:
-                        cast, cast_f, cast_l, auroc, r2, agents, secs = stream_fit_and_evaluate(
+                        *columns, secs = stream_fit_and_evaluate(
                             StreamSpec(n, variant, STREAM_CHUNK, next_obs, args.prey), test,
                             truth, episodes, trans, inv, int(INV_EPISODES * s),
                             seed=args.seed, options=options)
                         shown = f"{episodes} + {int(INV_EPISODES * s)} (stream)"
                     else:
-                        cast, cast_f, cast_l, auroc, r2, agents, secs = fit_and_evaluate(
-                            train, test, truth, trans, inv, use_next_obs=next_obs,
-                            seed=args.seed, options=options)
                         shown = str(episodes)
-                    print(f"| {n} | {variant} | {shown} | {trans}/{inv} | {next_obs} "
-                          f"| {cast:.3f} | {cast_f:.3f} | {cast_l:.3f} | {ceiling:.3f} "
-                          f"| {auroc:.3f} | {r2:.3f} | {agents} | {secs:.0f} |", flush=True)
+                        trace = (lambda t, i, cols: row(shown, f"{t}/{i}", cols, "")
+                                 ) if args.trace else None
+                        *columns, secs = fit_and_evaluate(
+                            train, test, truth, trans, inv, use_next_obs=next_obs,
+                            seed=args.seed, options=options, trace=trace)
+                    row(shown, f"{trans}/{inv}", tuple(columns), f"{secs:.0f}")
                 if n == 3 and variant == "nonlinear" and "4" in args.sections:
                     print("\n## 4. N=3 nonlinear, next obs: Spearman vs training episodes\n")
                     print("| episodes | CAST | CAST-L | mask AUROC | CAST per agent |\n"
