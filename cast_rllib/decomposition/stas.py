@@ -72,10 +72,14 @@ class STASConfig:
     # As CASTConfig.align_agents: per-agent offsets summing to 0 (invisible to the loss)
     # are set so that every agent's mean reward is equal, for comparable per-agent rewards.
     align_agents: bool = True
+    # Ours: episodes of each fit that set those offsets. CASTConfig's 4096 would cost STAS's
+    # Shapley-averaged inference +10 % (N=3) / +13 % (N=15) of a 50-update fit, against +3 %.
+    stats_episodes: int = 1024
 
     def __post_init__(self) -> None:
         for name in ("obs_dim", "n_actions", "n_agents", "embed_dim", "n_layers", "n_heads",
-                     "n_coalitions", "batch_size", "max_len", "eval_coalitions"):
+                     "n_coalitions", "batch_size", "max_len", "eval_coalitions",
+                     "stats_episodes"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"STASConfig.{name} must be a positive integer, got {value!r}")
@@ -186,10 +190,10 @@ class STASModel(DecomposerBase):
             loss = float(loss_t.detach())
         self.net.eval()
         if self.config.align_agents:
-            sample = self.rng.permutation(batch.n_episodes)[: 4 * self.config.batch_size]
-            raw = self._map(batch.select(np.sort(sample)),
+            sample = np.sort(self.rng.permutation(batch.n_episodes)[: self.config.stats_episodes])
+            raw = self._map(batch.select(sample),
                             lambda inp: self.net(inp.x, inp.a, inp.m, self._eval_masks), chunk=128)
-            means = raw[batch.mask[np.sort(sample)]].mean(axis=0)
+            means = raw[batch.mask[sample]].mean(axis=0)
             self.agent_shift = means.mean() - means
         return {"loss_trans": loss}
 
