@@ -191,7 +191,10 @@ def test_without_align_agents_the_latent_means_stay_unstandardised() -> None:
                                        ({"obs_vectors": [(1, 1)]}, "obs_vectors"),
                                        ({"obs_vectors": [(0, 1, 2)]}, "obs_vectors"),
                                        ({"obs_vector_eps": 0.0}, "obs_vector_eps"),
-                                       ({"orient_reference": "team"}, "orient_reference")])
+                                       ({"orient_reference": "team"}, "orient_reference"),
+                                       ({"inv_restarts": 0}, "inv_restarts"),
+                                       ({"inv_restarts": 2, "val_fraction": 0.0},
+                                        "inv_restarts")])
 def test_bad_config_raises(kw, match) -> None:
     with pytest.raises(ValueError, match=match):
         CASTConfig(**{"obs_dim": 5, "n_actions": 5, "n_agents": 3, **kw})
@@ -266,6 +269,30 @@ def test_validation_split_follows_the_episodes_not_their_positions() -> None:
     assert sorted(train3.tolist()) == sorted(train.tolist())
     train4, val4 = capped._split(batch.select(later))
     assert set(later[val4]) <= set(val) and set(later[train4]) == set(train) & set(later)
+
+
+def test_inv_restarts_keep_the_lowest_heldout_elbo_in_the_first_fit_only() -> None:
+    """``inv_restarts``: the first iVAE fit trains the model's own Phi_inv init exactly as
+    without restarts, then others, and keeps the lowest held-out negative ELBO; later fits
+    train the kept one only, and a restored state continues identically."""
+    batch, _ = _small()
+    single, multi = _model(seed=5), _model(seed=5, inv_restarts=3)
+    one, many = (m.fit(batch, trans_steps=10, inv_steps=15) for m in (single, multi))
+    assert "inv_restart" not in one and many["inv_restart"] in (0.0, 1.0, 2.0)
+    assert many["val_loss_elbo"] <= one["val_loss_elbo"]
+    chosen = int(many["inv_restart"])
+    if chosen == 0:  # the own init won: the same Phi_inv as without restarts
+        np.testing.assert_array_equal(multi.individual_rewards(batch),
+                                      single.individual_rewards(batch))
+    else:
+        assert many["val_loss_elbo"] < one["val_loss_elbo"]
+    clone = _model(seed=0, inv_restarts=3)
+    clone.load_state_dict(multi.state_dict())
+    for m in (multi, clone):
+        later = m.fit(batch, trans_steps=5, inv_steps=5)
+        assert "inv_restart" not in later
+    for x, y in zip(_outputs(multi, batch), _outputs(clone, batch)):
+        np.testing.assert_array_equal(x, y)
 
 
 def test_heldout_scores_are_the_same_in_chunks() -> None:

@@ -37,6 +37,9 @@ from cast_rllib.decomposition.ivae import PhiInv
 from cast_rllib.decomposition.networks import TransNetwork
 
 
+RESTART_SEED_STRIDE = 1_000_003  # seeds of inv_restarts' extra Phi_inv inits
+
+
 class CASTModel(DecomposerBase):
     """The CAST reward decomposer (``method = "cast"``); see the module docstring."""
 
@@ -46,13 +49,13 @@ class CASTModel(DecomposerBase):
     def __init__(self, config: CASTConfig) -> None:
         super().__init__(config)
         c = config
-        feat_dim = self.features.n_features * (2 if c.use_next_obs else 1)
+        self.feat_dim = self.features.n_features * (2 if c.use_next_obs else 1)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(c.seed)
-            self.phi_trans = TransNetwork(feat_dim, c.n_actions, c.n_agents,
+            self.phi_trans = TransNetwork(self.feat_dim, c.n_actions, c.n_agents,
                                           hidden=c.trans_hidden, slope=c.leaky_relu_slope,
                                           zero_output=c.trans_zero_init)
-            self.phi_inv = PhiInv(c, feat_dim, c.rt_normalisation, self.features.mask)
+            self.phi_inv = self._new_phi_inv()
         self.opt_trans = torch.optim.Adam(self.phi_trans.parameters(), lr=c.lr_trans)
         self.rt_mean = np.zeros(c.n_agents)
         self.n_fits = 0
@@ -151,16 +154,41 @@ class CASTModel(DecomposerBase):
     def _fit_inv(self, batch: TrajectoryBatch, train_idx: np.ndarray, val: Inputs | None,
                  steps: int) -> dict[str, float]:
         """Phi_inv updates on L_ELBO (Eq. 5), keeping the best held-out state, then the
-        latent conventions (:meth:`PhiInv.calibrate`) on a sample of the training episodes."""
-        head = self.phi_inv
-        loss, best = self._train_selected(
-            batch, train_idx, val, steps,
-            lambda inp: head.loss(inp, self._frozen_rt(inp), self.torch_gen), head.opt,
-            self._val_elbo_fn(val), head.params_state, head.nets.load_state_dict)
+        latent conventions (:meth:`PhiInv.calibrate`) on a sample of the training episodes.
+        In the first iVAE fit, ``inv_restarts`` inits are trained alike (the model's own first)
+        and the lowest held-out negative ELBO wins (ties: the earlier)."""
+        restarts = self.config.inv_restarts if self.inv_updates == 0 and val is not None else 1
+        score = self._val_elbo_fn(val)  # reads self.phi_inv, the candidate being trained
+        runs = []
+        for k in range(restarts):
+            if k:
+                self.phi_inv = self._new_phi_inv(k)
+            head = self.phi_inv
+            runs.append((*self._train_selected(
+                batch, train_idx, val, steps,
+                lambda inp: head.loss(inp, self._frozen_rt(inp), self.torch_gen), head.opt,
+                score, head.params_state, head.nets.load_state_dict), k, head))
+        loss, best, chosen, self.phi_inv = min(runs, key=lambda run: run[1])
         sample = self._inputs(batch, train_idx[: self.config.stats_episodes])
-        head.calibrate(sample, self._frozen_rt(sample))
+        self.phi_inv.calibrate(sample, self._frozen_rt(sample))
         self.inv_updates += steps
-        return {"loss_elbo": loss, "val_loss_elbo": best}
+        info = {"loss_elbo": loss, "val_loss_elbo": best}
+        if restarts > 1:
+            info["inv_restart"] = float(chosen)
+        return info
+
+    def _new_phi_inv(self, restart: int = 0) -> PhiInv:
+        """A Phi_inv; ``restart`` k > 0 (``inv_restarts``): drawn from seed ``seed + k *
+        RESTART_SEED_STRIDE`` with the current r_tilde map (the model's own is drawn in
+        ``__init__`` from the seeded RNG, after Phi_trans)."""
+        c = self.config
+        if not restart:
+            return PhiInv(c, self.feat_dim, c.rt_normalisation, self.features.mask)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(c.seed + restart * RESTART_SEED_STRIDE)
+            head = PhiInv(c, self.feat_dim, c.rt_normalisation, self.features.mask)
+        head.normaliser.load_state_dict(self.phi_inv.normaliser.state_dict())
+        return head
 
     def _train_selected(self, batch, train_idx, val, steps, loss_fn, optimizer, val_fn,
                         get_state, set_state) -> tuple[float, float]:

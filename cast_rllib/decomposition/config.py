@@ -107,6 +107,12 @@ class CASTConfig:
     # the buffer (N=6, 80k episodes: 8k held out), the unscored ones stay out of training.
     val_max_episodes: int | None = None
     select_every: int = 20  # evaluate held-out losses every this many updates
+    # Ours: independent inits of Phi_inv trained side by side in the model's first iVAE fit;
+    # the one with the lowest held-out negative ELBO is kept (label-free) and trained on.
+    # At N=6 model seed 2 the model's own init collapsed (held-out -ELBO 4.53, CAST 0.62)
+    # where four other inits reached 1.23-1.40 and CAST 0.940-0.944, in the ELBO's order
+    # (CAST-L 0.935; benchmarks/README.md 3p). Needs val_fraction > 0.
+    inv_restarts: int = 1
     # Latent orientation: flip each agent's latent so that raising it raises the return, as
     # read by orient_reference (a label-free way to fix the per-agent sign).
     orient_latent: bool = True
@@ -133,7 +139,8 @@ class CASTConfig:
     reward_network: str = "phi_enc"
 
     def __post_init__(self) -> None:
-        for name in ("obs_dim", "n_actions", "n_agents", "batch_size", "stats_episodes"):
+        for name in ("obs_dim", "n_actions", "n_agents", "batch_size", "stats_episodes",
+                     "inv_restarts"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"CASTConfig.{name} must be a positive integer, got {value!r}")
@@ -162,6 +169,9 @@ class CASTConfig:
         if not 0.0 <= self.val_fraction < 0.5:
             raise ValueError("CASTConfig.val_fraction must lie in [0, 0.5), "
                              f"got {self.val_fraction}")
+        if self.inv_restarts > 1 and self.val_fraction == 0.0:
+            raise ValueError("CASTConfig.inv_restarts > 1 chooses by the held-out ELBO: it "
+                             "needs val_fraction > 0")
         self.obs_vectors = check_obs_vectors(self.obs_vectors, self.obs_dim, "CASTConfig")
         check_obs_vector_eps(self.obs_vector_eps, "CASTConfig")
         for name in ("lr_trans", "lr_inv"):
