@@ -273,19 +273,26 @@ def test_validation_split_follows_the_episodes_not_their_positions() -> None:
 
 def test_inv_restarts_keep_the_lowest_heldout_elbo_in_the_first_fit_only() -> None:
     """``inv_restarts``: the first iVAE fit trains the model's own Phi_inv init exactly as
-    without restarts, then others, and keeps the lowest held-out negative ELBO; later fits
-    train the kept one only, and a restored state continues identically."""
+    without restarts, then others, and keeps the lowest held-out negative ELBO (here another
+    init; with the own init winning, the model equals one without restarts); the RNGs continue
+    as without restarts; later fits train the kept one only; a restored state continues
+    identically."""
     batch, _ = _small()
-    single, multi = _model(seed=5), _model(seed=5, inv_restarts=3)
+    single, multi = _model(seed=4), _model(seed=4, inv_restarts=3)
     one, many = (m.fit(batch, trans_steps=10, inv_steps=15) for m in (single, multi))
-    assert "inv_restart" not in one and many["inv_restart"] in (0.0, 1.0, 2.0)
-    assert many["val_loss_elbo"] <= one["val_loss_elbo"]
-    chosen = int(many["inv_restart"])
-    if chosen == 0:  # the own init won: the same Phi_inv as without restarts
-        np.testing.assert_array_equal(multi.individual_rewards(batch),
-                                      single.individual_rewards(batch))
-    else:
-        assert many["val_loss_elbo"] < one["val_loss_elbo"]
+    assert "inv_restart" not in one and many["inv_restart"] in (1.0, 2.0)
+    assert many["val_loss_elbo"] < one["val_loss_elbo"]
+    assert not np.array_equal(multi.individual_rewards(batch), single.individual_rewards(batch))
+    for key in ("rng", "torch_gen"):
+        assert str(multi.state_dict()[key]) == str(single.state_dict()[key])
+    own = _model(seed=5, inv_restarts=3)  # a seed whose own init wins
+    assert own.fit(batch, trans_steps=10, inv_steps=15)["inv_restart"] == 0.0
+    alone = _model(seed=5)
+    alone.fit(batch, trans_steps=10, inv_steps=15)
+    for m in (own, alone):
+        m.fit(batch, trans_steps=5, inv_steps=5)
+    for x, y in zip(_outputs(own, batch), _outputs(alone, batch)):
+        np.testing.assert_array_equal(x, y)
     clone = _model(seed=0, inv_restarts=3)
     clone.load_state_dict(multi.state_dict())
     for m in (multi, clone):

@@ -60,13 +60,20 @@ class DecomposerBase:
         self.rng = np.random.default_rng(config.seed)
         self.torch_gen = torch.Generator().manual_seed(config.seed)
 
+    def _rng_state(self) -> dict[str, Any]:
+        """Copies of the minibatch sampler's and the latent noise's RNG states."""
+        return {"rng": copy.deepcopy(self.rng.bit_generator.state),
+                "torch_gen": self.torch_gen.get_state().clone()}
+
+    def _set_rng_state(self, state: dict[str, Any]) -> None:
+        self.rng.bit_generator.state = state["rng"]
+        self.torch_gen.set_state(state["torch_gen"])
+
     def _base_state(self) -> dict[str, Any]:
         return {
             "method": self.method, "config": self.config.to_dict(),
             "obs_stats": self.obs_stats.state_dict(), "q_stats": self.q_stats.state_dict(),
-            "steps_stats": self.steps_stats.state_dict(),
-            "rng": copy.deepcopy(self.rng.bit_generator.state),
-            "torch_gen": self.torch_gen.get_state().clone(),
+            "steps_stats": self.steps_stats.state_dict(), **self._rng_state(),
         }
 
     def _load_base_state(self, state: dict[str, Any], structural: tuple[str, ...]) -> None:
@@ -81,8 +88,7 @@ class DecomposerBase:
         self.obs_stats.load_state_dict(state["obs_stats"])
         self.q_stats.load_state_dict(state["q_stats"])
         self.steps_stats.load_state_dict(state["steps_stats"])
-        self.rng.bit_generator.state = copy.deepcopy(state["rng"])
-        self.torch_gen.set_state(state["torch_gen"])
+        self._set_rng_state({"rng": copy.deepcopy(state["rng"]), "torch_gen": state["torch_gen"]})
 
     def _check(self, batch: TrajectoryBatch) -> None:
         if not isinstance(batch, TrajectoryBatch):

@@ -156,10 +156,12 @@ class CASTModel(DecomposerBase):
         """Phi_inv updates on L_ELBO (Eq. 5), keeping the best held-out state, then the
         latent conventions (:meth:`PhiInv.calibrate`) on a sample of the training episodes.
         In the first iVAE fit, ``inv_restarts`` inits are trained alike (the model's own first)
-        and the lowest held-out negative ELBO wins (ties: the earlier)."""
+        and the lowest held-out negative ELBO wins (ties: the earlier); the RNGs then continue
+        from where the model's own init left them, so the restarts change only which Phi_inv
+        is kept (the same training as without restarts when the own init wins)."""
         restarts = self.config.inv_restarts if self.inv_updates == 0 and val is not None else 1
         score = self._val_elbo_fn(val)  # reads self.phi_inv, the candidate being trained
-        runs = []
+        runs, rng_after_own = [], None
         for k in range(restarts):
             if k:
                 self.phi_inv = self._new_phi_inv(k)
@@ -168,6 +170,9 @@ class CASTModel(DecomposerBase):
                 batch, train_idx, val, steps,
                 lambda inp: head.loss(inp, self._frozen_rt(inp), self.torch_gen), head.opt,
                 score, head.params_state, head.nets.load_state_dict), k, head))
+            if k == 0:
+                rng_after_own = self._rng_state()
+        self._set_rng_state(rng_after_own)
         loss, best, chosen, self.phi_inv = min(runs, key=lambda run: run[1])
         sample = self._inputs(batch, train_idx[: self.config.stats_episodes])
         self.phi_inv.calibrate(sample, self._frozen_rt(sample))
