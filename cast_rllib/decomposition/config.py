@@ -107,10 +107,10 @@ class CASTConfig:
     # the buffer (N=6, 80k episodes: 8k held out), the unscored ones stay out of training.
     val_max_episodes: int | None = None
     select_every: int = 20  # evaluate held-out losses every this many updates
-    # Ours: independent inits of Phi_inv trained side by side in the model's first iVAE fit;
+    # Ours: independent inits of Phi_inv trained one after another in the first iVAE fit;
     # the one with the lowest held-out negative ELBO is kept (label-free) and trained on.
     # At N=6 model seed 2 the model's own init collapsed (held-out -ELBO 4.53, CAST 0.62)
-    # where four other inits reached 1.23-1.40 and CAST 0.940-0.944, in the ELBO's order
+    # where five other inits reached 1.23-1.40 and CAST 0.940-0.944, in the ELBO's order
     # (CAST-L 0.935; benchmarks/README.md 3p). Needs val_fraction > 0.
     inv_restarts: int = 1
     # Latent orientation: flip each agent's latent so that raising it raises the return, as
