@@ -302,6 +302,15 @@ def test_inv_restarts_keep_the_lowest_heldout_elbo_in_the_first_fit_only() -> No
         np.testing.assert_array_equal(x, y)
 
 
+def test_inv_restarts_without_a_heldout_split_warn_and_train_one_init() -> None:
+    """A first fit too small for a held-out split cannot choose among inits: it says so."""
+    tiny = synthetic_batch(10, horizon=6, n_agents=3, obs_dim=5, seed=0)[0]
+    model = _model(seed=4, inv_restarts=3)
+    with pytest.warns(UserWarning, match="no held-out split .*10 episodes"):
+        info = model.fit(tiny, trans_steps=3, inv_steps=3)
+    assert "inv_restart" not in info
+
+
 def test_heldout_scores_are_the_same_in_chunks() -> None:
     """Held-out L_trans and negative ELBO are scored, and the latent conventions computed, a
     chunk of episodes at a time (a large buffer's held-out split must not be one forward pass):

@@ -23,6 +23,7 @@ from cast_rllib.decomposition.normalization import RunningMoments
 
 INFERENCE_CHUNK = 1024  # episodes per forward pass at inference and held-out scoring
 STATS_CHUNK = 1024  # episodes per update of the observation statistics
+MIN_SPLIT_EPISODES = 20  # smaller batches get no held-out split (every episode trains)
 
 
 class Inputs:
@@ -133,7 +134,7 @@ class DecomposerBase:
         episodes are not trained on either, so the guarantee stands.
         """
         n = batch.n_episodes
-        if n < 20 or self.config.val_fraction == 0:
+        if n < MIN_SPLIT_EPISODES or self.config.val_fraction == 0:
             return self.rng.permutation(n), np.zeros(0, dtype=np.int64)
         first = np.ascontiguousarray(batch.obs[:, 0], dtype=np.float32).reshape(n, -1)
         q = np.ascontiguousarray(batch.episode_return, dtype=np.float32)

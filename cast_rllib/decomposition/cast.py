@@ -25,12 +25,14 @@ Phi_trans (held-out ``L_trans``) and Phi_inv (held-out negative ELBO) seen durin
 from __future__ import annotations
 
 import copy
+import warnings
 from typing import Any
 
 import numpy as np
 import torch
 
-from cast_rllib.decomposition.base import INFERENCE_CHUNK, DecomposerBase, Inputs
+from cast_rllib.decomposition.base import (INFERENCE_CHUNK, MIN_SPLIT_EPISODES, DecomposerBase,
+                                           Inputs)
 from cast_rllib.decomposition.batch import TrajectoryBatch
 from cast_rllib.decomposition.config import LATENT_NETWORKS, CASTConfig
 from cast_rllib.decomposition.ivae import PhiInv
@@ -159,7 +161,13 @@ class CASTModel(DecomposerBase):
         and the lowest held-out negative ELBO wins (ties: the earlier); the RNGs then continue
         from where the model's own init left them, so the restarts change only which Phi_inv
         is kept (the same training as without restarts when the own init wins)."""
-        restarts = self.config.inv_restarts if self.inv_updates == 0 and val is not None else 1
+        restarts = self.config.inv_restarts if self.inv_updates == 0 else 1
+        if restarts > 1 and val is None:
+            warnings.warn(f"CASTConfig.inv_restarts={restarts}: the first iVAE fit has no "
+                          f"held-out split ({batch.n_episodes} episodes; one needs at least "
+                          f"{MIN_SPLIT_EPISODES}), so it trains the model's own Phi_inv init "
+                          "only", stacklevel=3)
+            restarts = 1
         score = self._val_elbo_fn(val)  # reads self.phi_inv, the candidate being trained
         runs, rng_after_own = [], None
         for k in range(restarts):

@@ -111,7 +111,8 @@ class CASTConfig:
     # the one with the lowest held-out negative ELBO is kept (label-free) and trained on.
     # At N=6 model seed 2 the model's own init collapsed (held-out -ELBO 4.53, CAST 0.62)
     # where five other inits reached 1.23-1.40 and CAST 0.940-0.944, in the ELBO's order
-    # (CAST-L 0.935; benchmarks/README.md 3p). Needs val_fraction > 0.
+    # (CAST-L 0.935; benchmarks/README.md 3p). Needs val_fraction > 0 and a first fit of at
+    # least 20 episodes (a smaller one has no held-out split: it warns and trains one init).
     inv_restarts: int = 1
     # Latent orientation: flip each agent's latent so that raising it raises the return, as
     # read by orient_reference (a label-free way to fix the per-agent sign).
