@@ -37,9 +37,6 @@ from streaming import StreamSpec, ivae_stage, stream  # benchmarks/streaming.py
 
 STREAM_CHUNK = 2000  # episodes per fresh chunk of a streamed row
 INV_EPISODES = 20000  # fresh episodes of a streamed row's iVAE stage
-# A streamed row fits the iVAE on a finished Phi_trans, where rank-Gauss r_tilde works and the
-# standardised map finds little (README 3e at N=3 and N=6, 3n at N=15); --decomposer overrides.
-STREAM_OPTIONS = {"rt_normalisation": "rank_gauss"}
 
 
 def fit_throughput(n_agents: int, batch_size: int = 512, steps: int = 10) -> tuple[float, float]:
@@ -177,7 +174,7 @@ def main() -> None:
     ap.add_argument("--variants", default="linear,nonlinear", help="variants for section 3")
     ap.add_argument("--decomposer", type=json.loads, default={},
                     help='extra CASTConfig fields of sections 3-4, e.g. \'{"rt_normalisation": '
-                         '"rank_gauss"}\'')
+                         '"rank_gauss_then_standardise", "inv_restarts": 1}\'')
     ap.add_argument("--prey", default="random", choices=("random", "flee"),
                     help="prey policy of the env episodes of sections 3-5 (random: as in the "
                          "calibration note; flee: the env's default scripted prey)")
@@ -262,7 +259,6 @@ def main() -> None:
                     if "3" not in args.sections:
                         continue
                     options = with_obs_vectors({"select_every": select_every,
-                                                **(STREAM_OPTIONS if streamed else {}),
                                                 **args.decomposer}, n, args.obs_vectors)
                     def row(shown: str, updates: str, columns: tuple, secs: str) -> None:
                         cast, cast_f, cast_l, auroc, r2, agents = columns

@@ -153,10 +153,12 @@ def test_model_rejects_incompatible_batches() -> None:
 
 
 def test_reward_network_picks_the_redistributed_latent_mean() -> None:
-    """``reward_network``: phi_enc's posterior mean (paper) or phi_f's prior mean, each
-    standardised per agent on the fit data; the two differ (the prior reads no r_tilde)."""
+    """``reward_network``: phi_f's prior mean (the default) or phi_enc's posterior mean (the
+    paper's), each standardised per agent on the fit data; the two differ (the prior reads no
+    r_tilde)."""
     batch, _ = _small()
-    enc, prior = _model(seed=2), _model(seed=2, reward_network="phi_f")
+    enc, prior = _model(seed=2, reward_network="phi_enc"), _model(seed=2)
+    assert prior.config.reward_network == "phi_f"  # the default
     for m in (enc, prior):
         m.fit(batch, trans_steps=15, inv_steps=15)
     np.testing.assert_array_equal(enc.redistribute(batch), enc.individual_rewards(batch))
@@ -230,8 +232,8 @@ def test_scheduled_map_is_rank_gauss_then_standardised() -> None:
     import torch
 
     batch, _ = _small()
-    model = _model(rt_warmup_inv_updates=15)
-    assert model.config.rt_normalisation == "rank_gauss_then_standardise"  # the default
+    assert _model().config.rt_normalisation == "rank_gauss"  # the default
+    model = _model(rt_normalisation="rank_gauss_then_standardise", rt_warmup_inv_updates=15)
     inp = model._inputs(batch, np.arange(200))
     seen = []
     for _ in range(3):  # 10 updates per fit: the first two fits start below 15 updates
@@ -278,7 +280,8 @@ def test_inv_restarts_keep_the_lowest_heldout_elbo_in_the_first_fit_only() -> No
     as without restarts; later fits train the kept one only; a restored state continues
     identically."""
     batch, _ = _small()
-    single, multi = _model(seed=4), _model(seed=4, inv_restarts=3)
+    assert _model().config.inv_restarts == 3  # the default
+    single, multi = _model(seed=4, inv_restarts=1), _model(seed=4, inv_restarts=3)
     one, many = (m.fit(batch, trans_steps=10, inv_steps=15) for m in (single, multi))
     assert "inv_restart" not in one and many["inv_restart"] in (1.0, 2.0)
     assert many["val_loss_elbo"] < one["val_loss_elbo"]
@@ -287,7 +290,7 @@ def test_inv_restarts_keep_the_lowest_heldout_elbo_in_the_first_fit_only() -> No
         assert str(multi.state_dict()[key]) == str(single.state_dict()[key])
     own = _model(seed=5, inv_restarts=3)  # a seed whose own init wins
     assert own.fit(batch, trans_steps=10, inv_steps=15)["inv_restart"] == 0.0
-    alone = _model(seed=5)
+    alone = _model(seed=5, inv_restarts=1)
     alone.fit(batch, trans_steps=10, inv_steps=15)
     for m in (own, alone):
         m.fit(batch, trans_steps=5, inv_steps=5)

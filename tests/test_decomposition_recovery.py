@@ -1,7 +1,7 @@
 """CAST recovers individual rewards and the causal structure on synthetic data with known answers.
 
 Each fit is ~1000 + 1000 updates at batch 128 on 3000 episodes (about 40 s on 2 CPUs); the
-thresholds leave a margin under what seed 0 reaches (identity 0.988, nonlinear 0.977, AUROC 1.0).
+thresholds leave a margin under what seed 0 reaches (identity 0.988, nonlinear 0.975, AUROC 1.0).
 """
 
 from __future__ import annotations
@@ -49,9 +49,9 @@ def test_nonlinear_mixture_recovers_individual_rewards(nonlinear_fit) -> None:
     rho = spearman(model.individual_rewards(test), truth.individual)
     assert rho >= 0.9
     # ... and beats the linear-assignment reading of Phi_trans (CAST-L) on this mixture
-    # (seed 0: 0.977 vs 0.968; the benchmark compares them on env data).
+    # (seed 0: 0.975 vs 0.969; the benchmark compares them on env data).
     assert rho > spearman(model.transformed_rewards(test), truth.individual)
-    assert spearman(model.individual_rewards(test, "phi_f"), truth.individual) >= 0.9  # 0.977
+    assert spearman(model.individual_rewards(test, "phi_f"), truth.individual) >= 0.9  # 0.975
 
 
 @pytest.mark.parametrize("fit", ["identity_fit", "nonlinear_fit"])

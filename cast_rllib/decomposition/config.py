@@ -69,21 +69,20 @@ class CASTConfig:
     max_logvar: float = 5.0
     decoder_logvar_init: float = -2.0  # learned log-variance of p(r_tilde | r), per agent
     # How r_tilde is mapped per agent (a strictly increasing map, so Prop. 2.1 still holds)
-    # before the iVAE reconstructs it: "standardise" (mean 0, std 1), "rank_gauss" (through its
-    # empirical quantiles onto N(0, 1), see rt_normalisation.py) or, the default,
-    # "rank_gauss_then_standardise": rank-Gauss for the first rt_warmup_inv_updates iVAE
-    # updates, standardised after (ours). Neither fixed map wins everywhere (benchmarks/README.md
-    # 3c-3f): standardised wins at N=3 (nonlinear 0.90 vs 0.52), rank-Gauss at N=6 (nonlinear
-    # 0.80 vs <= 0.37, linear 0.86 vs 0.82), and no label-free score chooses between them (3e,
-    # 3f). The scheduled map beats both at N=3 (nonlinear 0.92, linear 0.96) and the
-    # standardised one at N=6 nonlinear (0.75 vs 0.37; rank-Gauss alone 0.80, CAST-L 0.79) (3g).
-    # That is for Algorithm 1's alternation (the iVAE trains beside a still-rough Phi_trans, as
-    # in the RLlib connector); on a finished Phi_trans use "rank_gauss" (3e: N=3 and N=6; 3n:
-    # N=15, where the switch to standardised dropped CAST 0.72 -> 0.50).
-    rt_normalisation: str = "rank_gauss_then_standardise"
-    # iVAE updates on the rank-Gauss map before the switch (ours; in 3g the switch came after
-    # one 750-update fit at N=3 and after 500 updates at N=6). It happens at the start of the
-    # first fit that begins with at least this many updates made.
+    # before the iVAE reconstructs it (ours): "standardise" (mean 0, std 1), "rank_gauss"
+    # (the default: through its empirical quantiles onto N(0, 1), see rt_normalisation.py) or
+    # "rank_gauss_then_standardise" (rank-Gauss for the first rt_warmup_inv_updates iVAE
+    # updates, standardised after). No label-free score chooses between them (benchmarks/
+    # README.md 3e, 3f). The scheduled map is the best at N=3 (nonlinear 0.92, linear 0.98,
+    # 3g-3k) but its standardised phase collapsed N=6 model seed 2 (0.46 against CAST-L 0.86,
+    # 3p) and N=15 on a finished Phi_trans (0.72 -> 0.50, 3n); rank-Gauss with inv_restarts
+    # and the prior's readout (reward_network) stays above CAST-L on every nonlinear row
+    # measured at N=3, 6 and 15 (3q), hence the default.
+    rt_normalisation: str = "rank_gauss"
+    # "rank_gauss_then_standardise" only: iVAE updates on the rank-Gauss map before the switch
+    # (ours; in 3g the switch came after one 750-update fit at N=3 and after 500 updates at
+    # N=6). It happens at the start of the first fit that begins with at least this many
+    # updates made.
     rt_warmup_inv_updates: int = 500
     rt_knots: int = 201  # quantile knots of the rank-Gauss map
     obs_norm_eps: float = 1e-4  # floor of the running std used to standardise observations
@@ -111,9 +110,10 @@ class CASTConfig:
     # the one with the lowest held-out negative ELBO is kept (label-free) and trained on.
     # At N=6 model seed 2 the model's own init collapsed (held-out -ELBO 4.53, CAST 0.62)
     # where five other inits reached 1.23-1.40 and CAST 0.940-0.944, in the ELBO's order
-    # (CAST-L 0.935; benchmarks/README.md 3p). Needs val_fraction > 0 and a first fit of at
-    # least 20 episodes (a smaller one has no held-out split: it warns and trains one init).
-    inv_restarts: int = 1
+    # (CAST-L 0.935; benchmarks/README.md 3p, 3q). Costs the first fit's iVAE updates this many
+    # times over. Needs val_fraction > 0 and a first fit of at least 20 episodes (a smaller one
+    # has no held-out split: it warns and trains one init).
+    inv_restarts: int = 3
     # Latent orientation: flip each agent's latent so that raising it raises the return, as
     # read by orient_reference (a label-free way to fix the per-agent sign).
     orient_latent: bool = True
@@ -129,15 +129,16 @@ class CASTConfig:
     # over agents still explains Q) and every agent's latent is standardised on the fit data,
     # so one agent's rewards are comparable with another's (symmetric-agents convention).
     align_agents: bool = True
-    # Which network's mean of the latent r_t^n is redistributed for policy learning: "phi_enc"
-    # (the encoder, which also reads r_tilde_t; the paper's choice, Sec. 2.3) or "phi_f" (the
-    # prior, ours, which reads only C^n * o_t^n and a_t^n, so Phi_trans's error on r_tilde does
-    # not reach it). On random-policy episodes (benchmarks/README.md 3k, 3l) the prior ranked
-    # the true rewards better on 6 rows of 7 (N=3 nonlinear 0.944 vs 0.920, linear
-    # 0.986 vs 0.982; N=6 nonlinear model seeds 0-3 0.823 / 0.780 / 0.842 / 0.826 vs 0.783 /
-    # 0.782 / 0.801 / 0.791, CAST-L 0.787 / 0.805 / 0.825 / 0.814; N=15 probe 0.297 vs 0.293). Kept
-    # at the paper's choice until the policy side (the learning benchmark) has compared them.
-    reward_network: str = "phi_enc"
+    # Which network's mean of the latent r_t^n is redistributed for policy learning: "phi_f"
+    # (the default: the prior of Eq. 3, Fig. 2's "individual reward predictor", which reads
+    # only C^n * o_t^n and a_t^n, so Phi_trans's error on r_tilde does not reach it) or
+    # "phi_enc" (the encoder, which also reads r_tilde_t; the paper's choice for the policy,
+    # Sec. 2.3). individual_rewards() reads phi_enc unless told otherwise. On random-policy
+    # episodes the prior ranked the true rewards better than the encoder, or within 0.004 of
+    # it, on every benchmark row with both (benchmarks/README.md 3k, 3l, 3o, 3q), and under
+    # rank-Gauss r_tilde far better at N=3 (nonlinear 0.855 vs 0.598, linear 0.960 vs 0.819,
+    # CAST-L 0.537 / 0.775; 3q).
+    reward_network: str = "phi_f"
 
     def __post_init__(self) -> None:
         for name in ("obs_dim", "n_actions", "n_agents", "batch_size", "stats_episodes",
