@@ -77,7 +77,7 @@ class CASTConfig:
     # 3g-3k) but its standardised phase collapsed N=6 model seed 2 (0.46 against CAST-L 0.86,
     # 3p) and N=15 on a finished Phi_trans (0.72 -> 0.50, 3n); rank-Gauss with inv_restarts
     # and the prior's readout (reward_network) stays above CAST-L on every nonlinear row
-    # measured at N=3, 6 and 15 (3q), hence the default.
+    # measured (N=3; N=6 and N=15 with obs_vectors; 3q), hence the default.
     rt_normalisation: str = "rank_gauss"
     # "rank_gauss_then_standardise" only: iVAE updates on the rank-Gauss map before the switch
     # (ours; in 3g the switch came after one 750-update fit at N=3 and after 500 updates at
