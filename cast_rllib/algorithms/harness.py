@@ -9,6 +9,7 @@ from typing import Any
 from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
 from ray.tune.registry import ENV_CREATOR, _global_registry
 
+from cast_rllib.algorithms.batched_env_runner import BatchedMultiAgentEnvRunner
 from cast_rllib.algorithms.env_runner import CountingMultiAgentEnvRunner
 from cast_rllib.algorithms.metrics import CASTMetricsCallback
 from cast_rllib.envs import ENV_NAME, register
@@ -27,6 +28,10 @@ class HarnessSettings:
     evaluation_interval: int = 1  # I.4: "validation is performed per training epoch"
     evaluation_episodes: int = 30  # Table A3: evaluation episodes
     evaluation_explore: bool = False  # greedy evaluation policy
+    # Step all envs and agents of a runner as arrays (BatchedMultiAgentEnvRunner; same
+    # episodes as RLlib's runner, which runs instead where the env or setup is not batchable).
+    # False: RLlib's MultiAgentEnvRunner path throughout (decision "batched-sampling").
+    batched_sampling: bool = True
 
 
 def resolve_env(n_predators: int, variant: str, seed: int, env: str | None,
@@ -59,7 +64,8 @@ def apply_harness(config: AlgorithmConfig, env: str, env_config: dict[str, Any],
     """Env, complete-episode sampling, one shared module, greedy evaluation, metrics, seed."""
     return (
         config.environment(env, env_config=env_config, disable_env_checking=True)
-        .env_runners(env_runner_cls=CountingMultiAgentEnvRunner,
+        .env_runners(env_runner_cls=(BatchedMultiAgentEnvRunner if settings.batched_sampling
+                                     else CountingMultiAgentEnvRunner),
                      num_env_runners=settings.num_env_runners,
                      num_envs_per_env_runner=settings.num_envs_per_env_runner,
                      batch_mode="complete_episodes")

@@ -15,6 +15,11 @@ Entity order equals mpe2's ``world.entities``: predators (mpe2 ``adversary_*``),
 ``[agent pos | landmark pos | agent vel | constants]`` rows, so observations are a single
 gather-and-subtract, and the pairwise geometry (``delta``, ``dist``) is computed once per step,
 after integration, and shared by the rewards, the scripted prey and the next step's forces.
+
+``World(spec, batch=B)`` holds ``B`` independent worlds in one state (every array gets a
+leading axis of length ``B``): the same operations on larger arrays, so each world of a batch
+follows exactly the trajectory a single ``World`` would (tested bit for bit). Reductions run over
+entity axes that are never the last one, which numpy accumulates sequentially either way.
 """
 
 from __future__ import annotations
@@ -80,14 +85,17 @@ class WorldSpec:
 
 
 class World:
-    """Physical state of one Predator-Prey world.
+    """Physical state of one Predator-Prey world, or of ``batch`` worlds side by side.
 
-    After :meth:`set_state` or :meth:`step`, ``delta[j, i] = pos_i - pos_j`` (entity j, agent i)
-    and ``dist[j, i] = |delta[j, i]|`` (1.0 on the j == i diagonal) describe the current state.
+    After :meth:`set_state` or :meth:`step`, ``delta[..., j, i, :] = pos_i - pos_j`` (entity j,
+    agent i) and ``dist[..., j, i] = |delta|`` (1.0 on the j == i diagonal) describe the current
+    state; ``...`` is empty for one world and ``(batch,)`` for a batch.
     """
 
-    def __init__(self, spec: WorldSpec) -> None:
+    def __init__(self, spec: WorldSpec, batch: int | None = None) -> None:
         self.spec = spec
+        self.batch = batch
+        b = () if batch is None else (int(batch),)
         n, m, a, e = spec.n_predators, spec.n_prey, spec.n_agents, spec.n_entities
         sizes = np.array([spec.predator_size] * n + [spec.prey_size] * m
                          + [spec.landmark_size] * spec.n_landmarks)
@@ -103,44 +111,49 @@ class World:
         self._vel_row = e
         self._zero_row = e + a
         self._time_row = e + a + 1
-        self._buf = np.zeros((e + a + 2, 2))
-        self._flat = self._buf.reshape(-1)  # a view: observations gather from it
-        self.pos = self._buf[:a]
-        self.landmark_pos = self._buf[a:e]
-        self.vel = self._buf[e:e + a]
-        self._all_pos = self._buf[:e]
-        self._force = np.zeros((e + 1, a, 2))  # [own action force; push from entity 0..e-1]
-        self._push = self._force[1:]
-        self.delta = np.zeros((e, a, 2))
-        self.dist = np.ones((e, a))
-        self.dist_sq = np.ones((e, a))
-        self._sq = np.zeros((e, a, 2))
-        self._penetration = np.zeros((e, a))
+        self._buf = np.zeros(b + (e + a + 2, 2))
+        self._flat = self._buf.reshape(b + (-1,))  # a view: observations gather from it
+        self.pos = self._buf[..., :a, :]
+        self.landmark_pos = self._buf[..., a:e, :]
+        self.vel = self._buf[..., e:e + a, :]
+        self._all_pos = self._buf[..., :e, :]
+        # [own action force; push from entity 0..e-1]
+        self._force = np.zeros(b + (e + 1, a, 2))
+        self._force_axis = len(b)  # the entity axis summed into the total force
+        self._push = self._force[..., 1:, :, :]
+        self._own = self._force[..., 0, :, :]
+        self.delta = np.zeros(b + (e, a, 2))
+        self.dist = np.ones(b + (e, a))
+        self.dist_sq = np.ones(b + (e, a))
+        self._sq = np.zeros(b + (e, a, 2))
+        self._penetration = np.zeros(b + (e, a))
         # Persistent broadcast views of the buffers above (updated in place every step).
         self._dist_b = self.dist[..., None]
         self._penetration_b = self._penetration[..., None]
-        self._vel_step = np.zeros((a, 2))
-        self._vel_sq = np.zeros((a, 2))
-        self._speed = np.zeros(a)
-        self._speed_b = self._speed[:, None]
-        self._too_fast = np.zeros((a, 1), dtype=bool)
+        self._vel_step = np.zeros(b + (a, 2))
+        self._vel_sq = np.zeros(b + (a, 2))
+        self._speed = np.zeros(b + (a,))
+        self._speed_b = self._speed[..., None]
+        self._too_fast = np.zeros(b + (a, 1), dtype=bool)
         self._max_speed_b = self.max_speed[:, None]
-        self._total = np.zeros((a, 2))
+        self._total = np.zeros(b + (a, 2))
         # Views used by _update_geometry / step (slicing costs more than the arithmetic here).
-        self._pos_b = self.pos[None, :, :]
-        self._all_pos_b = self._all_pos[:, None, :]
+        self._pos_b = self.pos[..., None, :, :]
+        self._all_pos_b = self._all_pos[..., :, None, :]
         self._sq_x, self._sq_y = self._sq[..., 0], self._sq[..., 1]
-        self._vel_sq_x, self._vel_sq_y = self._vel_sq[:, 0], self._vel_sq[:, 1]
+        self._vel_sq_x, self._vel_sq_y = self._vel_sq[..., 0], self._vel_sq[..., 1]
         self._pred_obs_idx = self._obs_index(range(n), range(n, a), with_time=True)
         self._pred_obs_idx_no_time = tuple(ix[:, :-1] for ix in self._pred_obs_idx)
         self._prey_obs_idx = self._obs_index(range(n, a), None, with_time=False)
 
     # ------------------------------------------------------------------ state
     def set_state(self, pos: np.ndarray, vel: np.ndarray, landmark_pos: np.ndarray) -> None:
-        self.pos[...] = np.asarray(pos, dtype=np.float64).reshape(self.spec.n_agents, 2)
-        self.vel[...] = np.asarray(vel, dtype=np.float64).reshape(self.spec.n_agents, 2)
+        """Positions/velocities ``[..., n_agents, 2]`` and landmarks ``[..., n_landmarks, 2]``."""
+        b = self.pos.shape[:-2]
+        self.pos[...] = np.asarray(pos, dtype=np.float64).reshape(b + (self.spec.n_agents, 2))
+        self.vel[...] = np.asarray(vel, dtype=np.float64).reshape(b + (self.spec.n_agents, 2))
         self.landmark_pos[...] = np.asarray(landmark_pos, dtype=np.float64).reshape(
-            self.spec.n_landmarks, 2)
+            b + (self.spec.n_landmarks, 2))
         self._update_geometry()
 
     def _update_geometry(self) -> None:
@@ -152,9 +165,10 @@ class World:
 
     # ---------------------------------------------------------------- physics
     def step(self, actions: np.ndarray) -> None:
-        """Advance one ``dt`` given one discrete action (0..4) per agent (predators, prey)."""
+        """Advance one ``dt`` given one discrete action (0..4) per agent (predators, prey),
+        ``[..., n_agents]``."""
         force = self._force
-        np.multiply(ACTION_DIRECTIONS[actions], self._accel_b, out=force[0])
+        np.multiply(ACTION_DIRECTIONS[actions], self._accel_b, out=self._own)
         pen = np.subtract(self._dist_min, self.dist, out=self._penetration)
         np.divide(pen, _CONTACT_MARGIN, out=pen)
         np.logaddexp(_ZERO, pen, out=pen)
@@ -163,7 +177,7 @@ class World:
         push /= self._dist_b
         push *= self._penetration_b
         # A reduction over the leading axis accumulates sequentially, as mpe2 does.
-        total = np.add.reduce(force, axis=0, out=self._total)
+        total = np.add.reduce(force, axis=self._force_axis, out=self._total)
         vel = self.vel
         self.pos += np.multiply(vel, _DT, out=self._vel_step)
         np.multiply(vel, _VEL_DECAY, out=vel)
@@ -211,22 +225,22 @@ class World:
         if time_value is None:
             plus, minus = self._pred_obs_idx_no_time
         else:
-            self._buf[self._time_row, 0] = time_value
+            self._buf[..., self._time_row, 0] = time_value
             plus, minus = self._pred_obs_idx
+        if self.batch is not None:
+            return flat[:, plus] - flat[:, minus]
         return flat[plus] - flat[minus]
 
     def prey_observations(self) -> np.ndarray:
         """mpe2 good-agent observations ``[n_prey, prey_obs_dim]`` float64."""
         plus, minus = self._prey_obs_idx
+        if self.batch is not None:
+            return self._flat[:, plus] - self._flat[:, minus]
         return self._flat[plus] - self._flat[minus]
 
     # -------------------------------------------------------------- geometry
     def predator_prey_distances(self) -> np.ndarray:
-        """``d[i, j]``: distance of predator i to prey j, as mpe2's ``is_collision`` computes it."""
+        """``d[..., i, j]``: distance of predator i to prey j, as mpe2's ``is_collision``
+        computes it."""
         n = self.spec.n_predators
-        return self.dist[:n, n:]
-
-    def prey_away_vectors(self) -> np.ndarray:
-        """``v[i, j] = pos(prey j) - pos(predator i)``, shape ``[n_predators, n_prey, 2]``."""
-        n = self.spec.n_predators
-        return self.delta[:n, n:]
+        return self.dist[..., :n, n:]

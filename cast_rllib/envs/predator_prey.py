@@ -46,6 +46,54 @@ _CATCH_BONUS = np.array(10.0)
 STATE_KEYS = ("predator_pos", "predator_vel", "prey_pos", "prey_vel", "landmark_pos")
 
 
+def spawn(rng: np.random.Generator, spec: WorldSpec, radius: float
+          ) -> tuple[np.ndarray, np.ndarray]:
+    """Initial agent positions ``[n_agents, 2]`` and landmark positions (config presets)."""
+    pos = rng.uniform(-radius, radius, size=(spec.n_agents, 2))
+    landmarks = rng.uniform(-(radius - 0.1), radius - 0.1, size=(spec.n_landmarks, 2))
+    return pos, landmarks
+
+
+def individual_rewards(world: World) -> tuple[np.ndarray, np.ndarray]:
+    """``r_i = -0.1 * min_j d_ij + 10 * #catches_i`` and the catch counts (Appendix G.1),
+    ``[..., n_predators]`` (one row per world of a batched ``world``)."""
+    d = world.predator_prey_distances()
+    if d.shape[-1] == 1:  # one prey: no reductions needed
+        d = d[..., 0]
+        caught = d < world.catch_dist
+        return d * _DIST_COEF + caught * _CATCH_BONUS, caught
+    catches = (d < world.catch_dist).sum(axis=-1)
+    return d.min(axis=-1) * _DIST_COEF + catches * _CATCH_BONUS, catches
+
+
+def transformed_rewards(individual: np.ndarray, mixing_t: np.ndarray | None) -> np.ndarray:
+    """``g(r) = transform_a41(r @ W^T)`` (the identity for the linear variant), summed over the
+    agent axis in index order (never the last axis), so a batch row equals a single env's."""
+    if mixing_t is None:
+        return individual
+    return transform_a41((individual[..., :, None] * mixing_t).sum(axis=-2))
+
+
+def predator_observations(world: World, config: PredatorPreyConfig, t: int) -> np.ndarray:
+    """Predator observations ``[..., n_predators, obs_dim]`` float32 at step ``t`` (with the
+    optional time and agent-index features)."""
+    time_value = t / config.max_steps if config.time_feature else None
+    obs = world.predator_observations(time_value).astype(np.float32)
+    if config.agent_id_feature:
+        n = obs.shape[-2]
+        ids = np.broadcast_to(np.eye(n, dtype=np.float32), obs.shape[:-1] + (n,))
+        obs = np.concatenate([obs, ids], axis=-1)
+    return obs
+
+
+def team_reward(transformed: np.ndarray) -> np.ndarray:
+    """``R_t = sum_i g(r)_i`` accumulated agent by agent (Python's ``sum`` order)."""
+    total = transformed[..., 0].copy()
+    for i in range(1, transformed.shape[-1]):
+        total += transformed[..., i]
+    return total
+
+
 class PredatorPreyEnv(ParallelEnv):
     """Episodic Predator-Prey with the paper's linear and nonlinear team rewards.
 
@@ -148,9 +196,7 @@ class PredatorPreyEnv(ParallelEnv):
         if "state" in options:
             self._set_state(options["state"])
         else:
-            r = self.spawn_radius
-            pos = self._rng.uniform(-r, r, size=(self.spec.n_agents, 2))
-            landmarks = self._rng.uniform(-(r - 0.1), r - 0.1, size=(self.spec.n_landmarks, 2))
+            pos, landmarks = spawn(self._rng, self.spec, self.spawn_radius)
             self.world.set_state(pos, np.zeros_like(pos), landmarks)
         self.t = 0
         self.episode_return = 0.0
@@ -180,9 +226,8 @@ class PredatorPreyEnv(ParallelEnv):
         self.world.step(joint)
         self.t += 1
 
-        individual, catches = self._individual_rewards()
-        transformed = individual if self._mixing_t is None else transform_a41(
-            individual @ self._mixing_t)
+        individual, catches = individual_rewards(self.world)
+        transformed = transformed_rewards(individual, self._mixing_t)
         ind_list, tr_list = individual.tolist(), transformed.tolist()
         team = sum(tr_list)
         self.episode_return += team
@@ -206,22 +251,9 @@ class PredatorPreyEnv(ParallelEnv):
         return self._observations(), rewards, terminations, truncations, infos
 
     # ------------------------------------------------------------- helpers
-    def _individual_rewards(self) -> tuple[np.ndarray, np.ndarray]:
-        """``r_i = -0.1 * min_j d_ij + 10 * #catches_i`` and the catch counts (Appendix G.1)."""
-        d = self.world.predator_prey_distances()
-        if d.shape[1] == 1:  # one prey: no reductions needed
-            d = d[:, 0]
-            caught = d < self.world.catch_dist
-            return d * _DIST_COEF + caught * _CATCH_BONUS, caught
-        catches = (d < self.world.catch_dist).sum(axis=1)
-        return d.min(axis=1) * _DIST_COEF + catches * _CATCH_BONUS, catches
-
     def _observations(self) -> dict[str, np.ndarray]:
-        time_value = self.t / self.max_steps if self.config.time_feature else None
-        obs = self.world.predator_observations(time_value).astype(np.float32)
-        if self.config.agent_id_feature:
-            obs = np.concatenate([obs, np.eye(len(obs), dtype=np.float32)], axis=1)
-        return dict(zip(self.possible_agents, obs))
+        return dict(zip(self.possible_agents, predator_observations(self.world, self.config,
+                                                                   self.t)))
 
     render_mode = None
 

@@ -33,22 +33,24 @@ _DIRECTIONS_T = np.ascontiguousarray(ACTION_DIRECTIONS.T)
 
 
 def flee_actions(world: World) -> np.ndarray:
-    """Deterministic escape action for every prey (see module docstring)."""
+    """Deterministic escape action for every prey (see module docstring), ``[..., n_prey]``
+    (a batched world gives one row per world)."""
     n = world.spec.n_predators
-    weight = np.add(world.dist_sq[:n, n:], _EPS)  # [predator, prey]
+    weight = np.add(world.dist_sq[..., :n, n:], _EPS)  # [..., predator, prey]
     np.reciprocal(weight, out=weight)
     weight -= _INV_RADIUS_SQ  # 1/d^2 - 1/R^2, cut at 0: continuous, zero beyond R
     np.maximum(weight, _ZERO, out=weight)
-    desire = (world.delta[:n, n:] * weight[..., None]).sum(axis=0)  # [prey, 2]
-    prey_pos = world.pos[n:]
+    desire = (world.delta[..., :n, n:, :] * weight[..., None]).sum(axis=-3)  # [..., prey, 2]
+    prey_pos = world.pos[..., n:, :]
     beyond = prey_pos - np.minimum(np.maximum(prey_pos, _NEG_BORDER), _BORDER)
     beyond *= _GAIN
     desire -= beyond
-    return (desire @ _DIRECTIONS_T).argmax(axis=1)
+    # The directions are 0/+-1, so these dot products are exact in any summation order.
+    return (desire @ _DIRECTIONS_T).argmax(axis=-1)
 
 
 def still_actions(world: World) -> np.ndarray:
-    return np.zeros(world.spec.n_prey, dtype=np.int64)
+    return np.zeros(world.pos.shape[:-2] + (world.spec.n_prey,), dtype=np.int64)
 
 
 def validate_prey_actions(actions: Any, n_prey: int) -> np.ndarray:

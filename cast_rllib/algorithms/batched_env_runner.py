@@ -1,0 +1,241 @@
+"""``BatchedMultiAgentEnvRunner``: all envs and agents of a runner moved as arrays.
+
+RLlib's ``MultiAgentEnvRunner`` steps its vectorised envs one by one and moves every agent's
+observation, action and reward through per-agent Python (the env-to-module and module-to-env
+pipelines, ``MultiAgentEpisode.add_env_step``); at N=15 with 80 envs that is 1,200 agents per
+step. For Predator-Prey this runner instead
+
+* steps the runner's envs as one :class:`~cast_rllib.envs.batched.PredatorPreyBatch` (the
+  same env objects, their own random generators);
+* runs one module forward pass per step over every agent of every env, rows in exactly the
+  order RLlib's default env-to-module pipeline builds them, and samples the actions with
+  RLlib's own ``GetActions`` piece (so the torch random stream is consumed identically);
+* builds the complete episodes in bulk once they end (:mod:`.bulk_episodes`).
+
+For a fixed seed it returns the same episodes as the stock path -- observations, actions,
+action logits and log-probabilities, rewards, infos, metrics (``tests/test_batched_sampling.py``)
+-- including RLlib's reseeding of every sub-env at each complete-episodes ``sample()``. It
+takes this path only where the stock one would do nothing more: complete-episode sampling of
+a batchable Predator-Prey env with RLlib's default env-to-module/module-to-env pipelines, no
+stateful module and no per-step episode callbacks (``on_episode_end`` is called, on the
+finished episode). Anything else -- another env, a custom connector, an RNN module,
+``truncate_episodes``, random actions -- runs the stock ``MultiAgentEnvRunner`` code;
+``self.batched`` says which.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+from ray.rllib.callbacks.callbacks import RLlibCallback
+from ray.rllib.connectors.module_to_env import GetActions
+from ray.rllib.core.columns import Columns
+from ray.rllib.env.multi_agent_episode import MultiAgentEpisode
+from ray.rllib.utils.numpy import convert_to_numpy
+from ray.rllib.utils.metrics import RLMODULE_INFERENCE_TIMER, WEIGHTS_SEQ_NO
+
+from cast_rllib.algorithms.bulk_episodes import EpisodeBlock, finished_episodes
+from cast_rllib.algorithms.env_runner import CountingMultiAgentEnvRunner
+from cast_rllib.envs.batched import BatchStep, PredatorPreyBatch, batchable
+
+# RLlib 2.61's default pipelines: the batched path reproduces exactly these.
+DEFAULT_ENV_TO_MODULE = ("AddObservationsFromEpisodesToBatch", "AddTimeDimToBatchAndZeroPad",
+                         "AddStatesFromEpisodesToBatch", "AgentToModuleMapping",
+                         "BatchIndividualItems", "NumpyToTensor")
+DEFAULT_MODULE_TO_ENV = ("GetActions", "TensorToNumpy", "UnBatchToIndividualItems",
+                         "ModuleToAgentUnmapping", "RemoveSingleTsTimeRankFromBatch",
+                         "NormalizeAndClipActions", "ListifyDataForVectorEnv")
+PER_STEP_CALLBACKS = ("on_episode_created", "on_episode_start", "on_episode_step")
+INFO_KEYS = ("individual_reward", "transformed_reward", "team_reward", "catches")
+
+
+class BatchedMultiAgentEnvRunner(CountingMultiAgentEnvRunner):
+    """See the module docstring. ``batched`` is False where the stock path runs."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        self._batch: PredatorPreyBatch | None = None
+        super().__init__(*args, **kwargs)
+        self._get_actions = GetActions()
+        self._batch = self._make_batch()
+
+    @property
+    def batched(self) -> bool:
+        return self._batch is not None
+
+    def make_env(self) -> None:
+        super().make_env()
+        if hasattr(self, "_get_actions"):  # a rebuilt env after construction
+            self._batch = self._make_batch()
+
+    # ------------------------------------------------------------------ eligibility
+    def _make_batch(self) -> PredatorPreyBatch | None:
+        """The batched env, or ``None`` where the stock path must run (see module doc)."""
+        from cast_rllib.envs.registration import PredatorPreyMultiAgentEnv
+
+        if self.env is None or self.module is None or not self.episodes_to_numpy:
+            return None
+        if self.config.batch_mode != "complete_episodes":
+            return None
+        subs = [e.unwrapped for e in self.env.envs]
+        if not all(isinstance(e, PredatorPreyMultiAgentEnv) and batchable(e.par_env)
+                   for e in subs):
+            return None
+        if (tuple(type(c).__name__ for c in self._env_to_module.connectors)
+                != DEFAULT_ENV_TO_MODULE
+                or tuple(type(c).__name__ for c in self._module_to_env.connectors)
+                != DEFAULT_MODULE_TO_ENV):
+            return None
+        if any(m.is_stateful() for m in self.module.values()):
+            return None
+        for name in PER_STEP_CALLBACKS:
+            if getattr(self.config, f"callbacks_{name}", None):
+                return None
+            if any(getattr(type(cb), name) is not getattr(RLlibCallback, name)
+                   for cb in self._callbacks):
+                return None
+        return PredatorPreyBatch([e.par_env for e in subs])
+
+    # ------------------------------------------------------------------ sampling
+    def _sample(self, *, num_timesteps=None, num_episodes=None, explore, random_actions=False,
+                force_reset=False):
+        if self._batch is None or num_episodes is None or random_actions:
+            return super()._sample(num_timesteps=num_timesteps, num_episodes=num_episodes,
+                                   explore=explore, random_actions=random_actions,
+                                   force_reset=force_reset)
+        n_envs = self._batch.n_envs
+        done: list[MultiAgentEpisode] = []
+        env_ts = 0
+        self._shared_data = {}
+        self._ongoing_episodes_for_metrics.clear()
+        for round_ in range(-(-num_episodes // n_envs)):
+            # As the stock path: the first reset of a call is seeded (sub-env i with seed + i)
+            # when the runner needs an initial reset -- which complete-episode sampling sets
+            # again at the end of every call -- and later rounds continue the generators.
+            seeds = None
+            if round_ == 0 and self._needs_initial_reset and self._seed is not None:
+                seeds = [self._seed + i for i in range(n_envs)]
+            self._needs_initial_reset = False
+            episodes = [self._empty_episode(i) for i in range(n_envs)]
+            block, env_ts = self._run_episodes(episodes, seeds, explore, env_ts)
+            keep = min(n_envs, num_episodes - len(done))
+            finished = finished_episodes(episodes, block, keep)
+            self._count_round(block, episodes)
+            for i in range(keep):
+                self._make_on_episode_callback("on_episode_end", i, finished)
+            done.extend(finished)
+        self._needs_initial_reset = True
+        self._done_episodes_for_metrics.extend(done)
+        return done
+
+    def _empty_episode(self, env_index: int) -> MultiAgentEpisode:
+        env = self.env.envs[env_index].unwrapped
+        return MultiAgentEpisode(
+            observation_space={a: env.get_observation_space(a) for a in env.possible_agents},
+            action_space={a: env.get_action_space(a) for a in env.possible_agents},
+            agent_to_module_mapping_fn=self.config.policy_mapping_fn)
+
+    def _run_episodes(self, episodes: Sequence[MultiAgentEpisode], seeds, explore: bool,
+                      env_ts: int) -> tuple[EpisodeBlock, int]:
+        """Reset every env, step them to the end; the arrays of the whole round."""
+        batch = self._batch
+        agent_ids = list(batch.envs[0].possible_agents)
+        start = time.perf_counter()
+        obs = [batch.reset(seeds)]
+        rows = _RowLayout(agent_ids, episodes)
+        actions, rewards, extras, steps = [], [], [], []
+        while True:
+            acts, extra = self._act(rows, obs[-1], explore, env_ts)
+            step = batch.step(acts)
+            env_ts += batch.n_envs
+            actions.append(acts)
+            extras.append(extra)
+            rewards.append(step.rewards)
+            steps.append(step)
+            obs.append(step.obs)
+            if step.done:
+                break
+        extra_arrays = {k: np.stack([e[k] for e in extras]) for k in extras[0]}
+        block = EpisodeBlock(agent_ids=agent_ids, obs=np.stack(obs), actions=np.stack(actions),
+                             rewards=np.stack(rewards).astype(np.float64),
+                             extra_model_outputs=extra_arrays, infos=_infos(steps),
+                             terminated=True, start_time=start)
+        return block, env_ts
+
+    def _act(self, rows: "_RowLayout", obs: np.ndarray, explore: bool, env_ts: int
+             ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """One forward pass over every agent of every env (RLlib's row order), actions
+        sampled by RLlib's ``GetActions``; returns actions ``[B, N]`` and the extra model
+        outputs ``[B, N, ...]`` the stock path stores in the episodes."""
+        flat = obs.reshape(-1, obs.shape[-1])
+        to_module = {mid: {Columns.OBS: torch.as_tensor(flat[idx], device=self._device)}
+                     for mid, idx in rows.by_module.items()}
+        with self.metrics.log_time(RLMODULE_INFERENCE_TIMER):
+            if explore:
+                runners = self.config.num_env_runners or 1
+                t = (self.num_env_steps_sampled_lifetime // runners + env_ts) * runners
+                to_env = self.module.forward_exploration(to_module, t=t)
+            else:
+                to_env = self.module.forward_inference(to_module)
+        to_env = self._get_actions(rl_module=self.module, batch=to_env,
+                                   episodes=rows.episodes, explore=explore)
+        to_env = convert_to_numpy(to_env)
+        n_rows = flat.shape[0]
+        out: dict[str, np.ndarray] = {}
+        for mid, idx in rows.by_module.items():
+            for col, values in to_env[mid].items():
+                if col == Columns.ACTIONS_FOR_ENV:
+                    continue
+                values = np.asarray(values)
+                if col not in out:
+                    out[col] = np.zeros((n_rows,) + values.shape[1:], dtype=values.dtype)
+                out[col][idx] = values
+        shape = obs.shape[:2]
+        actions = out.pop(Columns.ACTIONS).reshape(shape)
+        extra = {col: v.reshape(shape + v.shape[1:]) for col, v in out.items()}
+        extra[WEIGHTS_SEQ_NO] = np.full(shape, self._weights_seq_no, dtype=np.int64)
+        return actions, extra
+
+    def _count_round(self, block: EpisodeBlock, episodes: Sequence[MultiAgentEpisode]) -> None:
+        """The sampled-step counters of a round, as ``_increase_sampled_metrics`` counts them
+        step by step (every env stepped and every episode finished counts, kept or not)."""
+        t_len, n_envs = block.actions.shape[:2]
+        self._pending_steps += t_len * n_envs
+        self._pending_episodes += n_envs
+        for episode in episodes:
+            for aid in block.agent_ids:
+                self._pending_agents[str(aid)] += t_len
+                self._pending_modules[episode.module_for(aid)] += t_len
+        self._log_env_steps(metric=self._metrics_num_env_steps_sampled,
+                            num_steps=t_len * n_envs)
+
+
+class _RowLayout:
+    """Where each (env, agent) goes in the forward pass: RLlib's default env-to-module
+    pipeline batches, per module, env after env and within an env the agents in the
+    iteration order of ``MultiAgentEpisode.get_agents_that_stepped()`` (a set)."""
+
+    def __init__(self, agent_ids: list[str], episodes: Sequence[MultiAgentEpisode]) -> None:
+        self.episodes = list(episodes)
+        column = {aid: j for j, aid in enumerate(agent_ids)}
+        n = len(agent_ids)
+        order = list(set(dict.fromkeys(agent_ids)))  # as get_agents_that_stepped() iterates
+        by_module: dict[str, list[int]] = {}
+        for b, episode in enumerate(self.episodes):
+            for aid in order:
+                by_module.setdefault(episode.module_for(aid), []).append(b * n + column[aid])
+        self.by_module = {mid: np.array(idx, dtype=np.int64) for mid, idx in by_module.items()}
+
+
+def _infos(steps: Sequence[BatchStep]) -> list[list[list[dict]]]:
+    """Per env and agent, the ``T + 1`` info dicts the scalar env returns (reset's ``{}``)."""
+    individual = np.stack([s.individual for s in steps])  # [T, B, N]
+    team = np.broadcast_to(np.stack([s.team for s in steps])[..., None], individual.shape)
+    columns = (individual, np.stack([s.transformed for s in steps]), team,
+               np.stack([s.catches for s in steps]))
+    lists = [np.moveaxis(c, 0, 2).tolist() for c in columns]  # [B][N][T] Python scalars
+    n_envs, n_agents = individual.shape[1:]
+    return [[[{}] + [dict(zip(INFO_KEYS, values)) for values in zip(*(c[b][j] for c in lists))]
+             for j in range(n_agents)] for b in range(n_envs)]
