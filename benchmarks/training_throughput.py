@@ -1,23 +1,30 @@
 """End-to-end PPO training throughput (env steps per wall second), side by side in one run.
 
-Rows, for N = 3/6/15 predators (nonlinear episodic Predator-Prey):
+Rows, per N (nonlinear episodic Predator-Prey), all in this one process, one after another:
 
-* ``anchor``: plain RLlib PPO (stock learner, stock EnvRunner) on mpe2 ``simple_tag_v3``
-  wrapped predators-only (random prey), 10 envs per runner, minibatch 250 x 5 epochs,
-  2000 env steps per iteration -- the reference configuration of the notes;
-* ``gt``: ``cast_ppo_config`` with ground-truth individual rewards (no reward model);
-* ``cast, fit_every M``: the same with the CAST reward model, synchronous fits every M
-  iterations;
-* ``cast async, fit_every M``: pipelined background fits (``async_fit=True``: the fit started
-  at iteration k is swapped in at k + M).
+* ``mpe2 raw``: mpe2 ``simple_tag_v3`` stepped with random actions for every agent (no
+  learning) -- the reference every ratio is taken against;
+* ``anchor``: stock RLlib PPO (stock learner and EnvRunner) on mpe2 wrapped predators-only
+  (random prey), 10 envs per runner, minibatch 250 x 5 epochs, 2000 env steps per iteration;
+* ``gt stock``: ``cast_ppo_config(method="gt")`` on RLlib's own sampling and learner pipeline
+  and torch's default threads (``batched_sampling=False, torch_threads=None``,
+  ``bulk_train_batch=False``): the path before the batched one;
+* ``gt``: the same with the defaults (batched sampling, one-pass train batch, one torch
+  thread);
+* ``cast``: the defaults with the CAST reward model (background fits every 10 iterations,
+  one torch thread in the fit's worker process); ``cast, fit 2 threads``: the same fits on two
+  threads (they then share the trainer's core).
 
-All ``cast_ppo_config`` rows use its defaults (80 envs per runner, minibatch 500 x 3 epochs,
-2000 env steps per iteration, fits of 50 + 60 updates of 512 episodes) and no evaluation.
-Each row: two warm-up iterations (they hold the first, synchronous fit), then ``--iterations``
-timed iterations, a multiple of every M so that each row pays for its share of fits.
+Every PPO row uses ``cast_ppo_config``'s defaults otherwise (80 envs per runner, minibatch 500
+x 3 epochs, 2000 env steps per iteration) and no evaluation. Each row: ``--warmup`` untimed
+iterations (they hold the first, synchronous fit), then ``--iterations`` timed ones (a
+multiple of ``fit_every``, so the cast row pays for its fits); the anchor runs fewer above
+N=3 (``--anchor-iterations``, after one warm-up). Besides env steps/s, each row prints where
+an iteration's time goes (RLlib's smoothed timers: sampling, learner update, and inside the
+update the learner connector pipeline; the rest of the update is the minibatch loop).
 
-    python benchmarks/training_throughput.py [--iterations 40] [--n 3 6 15] [--fit-every 10 20]
-        [--rows gt "cast async"]
+    python benchmarks/training_throughput.py [--n 3 6 15] [--iterations 20] [--warmup 4]
+        [--rows "mpe2 raw" anchor "gt stock" gt cast "cast, fit 2 threads"]
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ import argparse
 import time
 
 import numpy as np
+import torch
 from mpe2 import simple_tag_v3
 from ray.rllib.algorithms.ppo import PPOConfig
 from ray.rllib.env.multi_agent_env import MultiAgentEnv
@@ -35,15 +43,19 @@ from cast_rllib.algorithms import cast_ppo_config
 from cast_rllib.envs import preset_for
 
 
+def mpe2_env(n: int, max_cycles: int = 30):
+    p = preset_for(n)
+    return simple_tag_v3.parallel_env(num_good=p.n_prey, num_adversaries=n,
+                                      num_obstacles=p.n_landmarks, max_cycles=max_cycles)
+
+
 class Mpe2Predators(MultiAgentEnv):
     """mpe2 simple_tag_v3 with only the adversaries exposed (random prey), episodic Q."""
 
     def __init__(self, config=None) -> None:
         super().__init__()
         n = int((config or {}).get("n_predators", 3))
-        p = preset_for(n)
-        self.env = simple_tag_v3.parallel_env(num_good=p.n_prey, num_adversaries=n,
-                                              num_obstacles=p.n_landmarks, max_cycles=30)
+        self.env = mpe2_env(n)
         self.possible_agents = [f"adversary_{i}" for i in range(n)]
         self.agents = list(self.possible_agents)
         self.observation_spaces = {a: self.env.observation_space(a) for a in self.possible_agents}
@@ -84,65 +96,100 @@ def anchor_config(n: int) -> PPOConfig:
             .learners(num_learners=0).debugging(seed=0))
 
 
-def measure(config: PPOConfig, iterations: int, warmup: int = 2) -> tuple[float, float]:
-    """Env steps per second over ``iterations`` after ``warmup`` untimed iterations (two: the
-    buffer reaches the 160 warm-up episodes and the first, synchronous fit happens)."""
-    algo = config.build_algo()
-    try:
-        for _ in range(warmup):
-            algo.train()
-        steps, start = 0, time.perf_counter()
-        for _ in range(iterations):
-            steps += algo.train()["env_runners"]["num_env_steps_sampled"]
-        return steps / (time.perf_counter() - start), steps
-    finally:
-        algo.stop()
+def mpe2_raw(n: int, seconds: float = 5.0) -> float:
+    """mpe2 env steps per second, random actions for every agent, 25-step episodes."""
+    env = mpe2_env(n, max_cycles=25)
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    steps, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        env.reset()
+        for _ in range(25):
+            env.step({a: int(rng.integers(5)) for a in env.agents})
+            steps += 1
+    return steps / (time.perf_counter() - start)
 
 
 NO_EVAL = {"evaluation_interval": 0}
 
 
-def cast_row(fit_every: int, async_fit: bool, batch_size: int | None):
-    redistribution = {"fit_every": fit_every, "async_fit": async_fit}
-    if batch_size:
-        redistribution["decomposer"] = {"batch_size": batch_size}
-    return lambda n: cast_ppo_config(n, "nonlinear", "cast", ppo=NO_EVAL,
-                                     redistribution=redistribution)
+def gt_stock(n: int) -> PPOConfig:
+    config = cast_ppo_config(n, "nonlinear", "gt", ppo={**NO_EVAL, "batched_sampling": False,
+                                                        "torch_threads": None})
+    config.learner_config_dict["bulk_train_batch"] = False
+    return config
+
+
+ROWS = {
+    "anchor": anchor_config,
+    "gt stock": gt_stock,
+    "gt": lambda n: cast_ppo_config(n, "nonlinear", "gt", ppo=NO_EVAL),
+    "cast": lambda n: cast_ppo_config(n, "nonlinear", "cast", ppo=NO_EVAL),
+    "cast, fit 2 threads": lambda n: cast_ppo_config(n, "nonlinear", "cast", ppo=NO_EVAL,
+                                                     redistribution={"async_fit_threads": 2}),
+}
+
+
+def measure(config: PPOConfig, iterations: int, warmup: int) -> dict[str, float]:
+    """Env steps/s over ``iterations`` after ``warmup`` untimed ones, and the mean seconds
+    per timed iteration spent sampling, in the learner update and in its connector."""
+    threads = torch.get_num_threads()
+    algo = config.build_algo()
+    try:
+        for _ in range(warmup):
+            algo.train()
+        steps, parts = 0, np.zeros(3)
+        start = time.perf_counter()
+        for _ in range(iterations):
+            result = algo.train()
+            steps += result["env_runners"]["num_env_steps_sampled"]
+            timers = result["timers"]
+            connector = result["learners"]["__all_modules__"].get(
+                "learner_connector", {}).get("connector_pipeline_timer", np.nan)
+            parts += [timers["env_runner_sampling_timer"], timers["learner_update_timer"],
+                      connector]
+        seconds = time.perf_counter() - start
+        return {"rate": steps / seconds, "iter": seconds / iterations,
+                "sample": parts[0] / iterations, "learn": parts[1] / iterations,
+                "connector": parts[2] / iterations}
+    finally:
+        algo.stop()
+        torch.set_num_threads(threads)  # the next row starts from the process default
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--iterations", type=int, default=40,
-                    help="timed iterations (a multiple of every fit_every measured)")
     ap.add_argument("--n", type=int, nargs="+", default=[3, 6, 15])
-    ap.add_argument("--rows", nargs="+", default=None,
-                    help="run only the rows whose names start with one of these")
-    ap.add_argument("--fit-every", type=int, nargs="+", default=[10, 20],
-                    help="fit intervals of the cast rows (sync and async each)")
-    ap.add_argument("--batch-size", type=int, default=None,
-                    help="episodes per decomposer minibatch of the cast rows (default: config)")
-    ap.add_argument("--anchor-max-n", type=int, default=6,
-                    help="skip the slow mpe2 anchor above this N")
+    ap.add_argument("--iterations", type=int, default=20,
+                    help="timed iterations (a multiple of fit_every = 10)")
+    ap.add_argument("--warmup", type=int, default=4)
+    ap.add_argument("--anchor-iterations", type=int, default=3,
+                    help="timed iterations of the (slow) mpe2 anchor above N=3")
+    ap.add_argument("--rows", nargs="+", default=["mpe2 raw", *ROWS],
+                    help="rows to run (names as in the table)")
     args = ap.parse_args()
-    rows = {"anchor (RLlib PPO, mpe2)": anchor_config,
-            "gt": lambda n: cast_ppo_config(n, "nonlinear", "gt", ppo=NO_EVAL)}
-    for m in args.fit_every:
-        rows[f"cast, fit_every {m}"] = cast_row(m, False, args.batch_size)
-        rows[f"cast async, fit_every {m}"] = cast_row(m, True, args.batch_size)
-    print(f"{args.iterations} timed iterations of 2000 env steps after two warm-up ones\n")
-    print("| N | run | env steps/s | x anchor | x gt |\n|---|---|---|---|---|")
+    print(f"{args.iterations} timed iterations of 2000 env steps after {args.warmup} warm-up "
+          "ones; seconds are per timed iteration\n")
+    print("| N | row | env steps/s | x mpe2 raw | x gt | iteration s | sample s | learner s "
+          "| of which connector s |\n|---|---|---|---|---|---|---|---|---|")
     for n in args.n:
         speeds: dict[str, float] = {}
-        for name, make in rows.items():
-            if name.startswith("anchor") and n > args.anchor_max_n:
+        if "mpe2 raw" in args.rows:
+            speeds["mpe2 raw"] = mpe2_raw(n)
+            print(f"| {n} | mpe2 raw | {speeds['mpe2 raw']:,.0f} | 1.00 | | | | | |", flush=True)
+        for name, make in ROWS.items():
+            if name not in args.rows:
                 continue
-            if args.rows and not any(name.startswith(r) for r in args.rows):
-                continue
-            speeds[name], _ = measure(make(n), args.iterations)
-            ratios = [f"{speeds[name] / speeds[ref]:.2f}" if ref in speeds else ""
-                      for ref in ("anchor (RLlib PPO, mpe2)", "gt")]
-            print(f"| {n} | {name} | {speeds[name]:,.0f} | {ratios[0]} | {ratios[1]} |",
-                  flush=True)
+            iterations, warmup = args.iterations, args.warmup
+            if name == "anchor" and n > 3:
+                iterations, warmup = args.anchor_iterations, 1
+            m = measure(make(n), iterations, warmup)
+            speeds[name] = m["rate"]
+            ratios = [f"{m['rate'] / speeds[ref]:.2f}" if ref in speeds else ""
+                      for ref in ("mpe2 raw", "gt")]
+            print(f"| {n} | {name} | {m['rate']:,.0f} | {ratios[0]} | {ratios[1]} | "
+                  f"{m['iter']:.3f} | {m['sample']:.3f} | {m['learn']:.3f} | "
+                  f"{m['connector']:.3f} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ finished episode). Anything else -- another env, a custom connector, an RNN modu
 
 from __future__ import annotations
 
+import gc
 import time
 from collections.abc import Sequence
 
@@ -105,6 +106,18 @@ class BatchedMultiAgentEnvRunner(CountingMultiAgentEnvRunner):
             return super()._sample(num_timesteps=num_timesteps, num_episodes=num_episodes,
                                    explore=explore, random_actions=random_actions,
                                    force_reset=force_reset)
+        # Building tens of thousands of small objects (info dicts, episodes) would trigger
+        # Python's cyclic garbage collector over and over; none of them form cycles that need
+        # collecting before the call ends (decision "batched-sampling").
+        enabled = gc.isenabled()
+        gc.disable()
+        try:
+            return self._sample_batched(num_episodes, explore)
+        finally:
+            if enabled:
+                gc.enable()
+
+    def _sample_batched(self, num_episodes: int, explore: bool) -> list[MultiAgentEpisode]:
         n_envs = self._batch.n_envs
         done: list[MultiAgentEpisode] = []
         env_ts = 0

@@ -12,6 +12,7 @@ field for field what the stock path returns (``tests/test_batched_sampling.py``)
 from __future__ import annotations
 
 import time
+import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -20,6 +21,7 @@ import numpy as np
 from ray.rllib.env.multi_agent_episode import MultiAgentEpisode
 from ray.rllib.env.single_agent_episode import SingleAgentEpisode
 from ray.rllib.env.utils.infinite_lookback_buffer import InfiniteLookbackBuffer
+from ray.rllib.utils.spaces.space_utils import get_base_struct_from_space
 
 
 @dataclass
@@ -58,25 +60,29 @@ def finished_episodes(episodes: Sequence[MultiAgentEpisode], block: EpisodeBlock
     t_len = block.actions.shape[0]
     end_time = time.perf_counter()
     out = []
+    spaces: dict[str, tuple] = {}  # agent -> (obs space, its struct, action space, struct)
     for b, episode in enumerate(episodes[:count]):
         for j, aid in enumerate(block.agent_ids):
-            obs_space = episode.observation_space.get(aid)
-            act_space = episode.action_space.get(aid)
-            sa = SingleAgentEpisode(
-                observations=InfiniteLookbackBuffer(obs[b, j], space=obs_space),
-                infos=InfiniteLookbackBuffer(block.infos[b][j]),
-                actions=InfiniteLookbackBuffer(actions[b, j], space=act_space),
-                rewards=InfiniteLookbackBuffer(rewards[b, j], space=_REWARD_SPACE),
-                extra_model_outputs={k: InfiniteLookbackBuffer(v[b, j])
-                                     for k, v in extras.items()},
-                terminated=block.terminated, len_lookback_buffer=0, agent_id=aid,
+            if aid not in spaces:
+                obs_space, act_space = episode.observation_space.get(aid), \
+                    episode.action_space.get(aid)
+                spaces[aid] = (obs_space, get_base_struct_from_space(obs_space),
+                               act_space, get_base_struct_from_space(act_space))
+            obs_space, obs_struct, act_space, act_struct = spaces[aid]
+            sa = _single_agent_episode(
+                observations=_buffer(obs[b, j], obs_space, obs_struct),
+                infos=_buffer(block.infos[b][j]),
+                actions=_buffer(actions[b, j], act_space, act_struct),
+                rewards=_buffer(rewards[b, j], _REWARD_SPACE, _REWARD_STRUCT),
+                extra_model_outputs={k: _buffer(v[b, j]) for k, v in extras.items()},
+                terminated=block.terminated, agent_id=aid,
                 module_id=episode.module_for(aid), multi_agent_episode_id=episode.id_,
                 observation_space=obs_space, action_space=act_space)
             sa._start_time, sa._last_step_time = block.start_time, end_time
             sa._last_added_observation = obs[b, j, -1]
             sa._last_added_infos = block.infos[b][j][-1]
             episode.agent_episodes[aid] = sa
-            episode.env_t_to_agent_t[aid] = InfiniteLookbackBuffer(list(range(t_len + 1)))
+            episode.env_t_to_agent_t[aid] = _buffer(list(range(t_len + 1)))
             episode.agent_t_started[aid] = 0
         episode.env_t = episode.env_t_started + t_len
         episode.is_terminated = block.terminated
@@ -85,5 +91,46 @@ def finished_episodes(episodes: Sequence[MultiAgentEpisode], block: EpisodeBlock
     return out
 
 
+def _buffer(data, space=None, struct=None) -> InfiniteLookbackBuffer:
+    """An ``InfiniteLookbackBuffer`` without lookback holding ``data`` (finalized when it is an
+    array), its space's struct given rather than recomputed for every buffer."""
+    buf = InfiniteLookbackBuffer.__new__(InfiniteLookbackBuffer)
+    buf.data, buf.lookback = data, 0
+    buf.finalized = not isinstance(data, list)
+    buf._space, buf._space_struct = space, struct
+    return buf
+
+
+def _single_agent_episode(*, observations, infos, actions, rewards, extra_model_outputs,
+                          terminated, agent_id, module_id, multi_agent_episode_id,
+                          observation_space, action_space) -> SingleAgentEpisode:
+    """A finished ``SingleAgentEpisode`` from ready buffers: every attribute its constructor
+    sets (RLlib 2.61; checked at import), without re-deriving spaces or re-validating."""
+    sa = SingleAgentEpisode.__new__(SingleAgentEpisode)
+    sa.id_ = uuid.uuid4().hex
+    sa.agent_id, sa.module_id = agent_id, module_id
+    sa.multi_agent_episode_id = multi_agent_episode_id
+    sa.observations, sa.infos, sa.actions, sa.rewards = observations, infos, actions, rewards
+    sa._observation_space, sa._action_space = observation_space, action_space
+    sa.extra_model_outputs = extra_model_outputs
+    sa.is_terminated, sa.is_truncated = terminated, False
+    sa.t_started = 0
+    sa.t = len(rewards.data)
+    sa._custom_data = {}
+    sa._start_time = sa._last_step_time = None
+    sa._last_added_observation = sa._last_added_infos = None
+    return sa
+
+
+_SA_ATTRIBUTES = {"id_", "agent_id", "module_id", "multi_agent_episode_id", "observations",
+                  "infos", "actions", "rewards", "_observation_space", "_action_space",
+                  "extra_model_outputs", "is_terminated", "is_truncated", "t_started", "t",
+                  "_custom_data", "_start_time", "_last_step_time", "_last_added_observation",
+                  "_last_added_infos"}
+if set(SingleAgentEpisode.__slots__) != _SA_ATTRIBUTES:  # another Ray version
+    raise ImportError(f"SingleAgentEpisode's attributes changed: {SingleAgentEpisode.__slots__}"
+                      "; update cast_rllib.algorithms.bulk_episodes")
+
 # The space RLlib's SingleAgentEpisode gives its rewards buffer.
 _REWARD_SPACE = SingleAgentEpisode().rewards.space
+_REWARD_STRUCT = get_base_struct_from_space(_REWARD_SPACE)

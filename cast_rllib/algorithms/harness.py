@@ -10,7 +10,7 @@ from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
 from ray.tune.registry import ENV_CREATOR, _global_registry
 
 from cast_rllib.algorithms.batched_env_runner import BatchedMultiAgentEnvRunner
-from cast_rllib.algorithms.env_runner import CountingMultiAgentEnvRunner
+from cast_rllib.algorithms.env_runner import TORCH_THREADS_KEY, CountingMultiAgentEnvRunner
 from cast_rllib.algorithms.metrics import CASTMetricsCallback
 from cast_rllib.envs import ENV_NAME, register
 
@@ -32,6 +32,10 @@ class HarnessSettings:
     # episodes as RLlib's runner, which runs instead where the env or setup is not batchable).
     # False: RLlib's MultiAgentEnvRunner path throughout (decision "batched-sampling").
     batched_sampling: bool = True
+    # torch intra-op threads of the process that samples and learns (set by its EnvRunner):
+    # one thread is faster for these small networks and leaves the other core to the
+    # background reward-model fit (decision "torch-threads"). None: torch's default.
+    torch_threads: int | None = 1
 
 
 def resolve_env(n_predators: int, variant: str, seed: int, env: str | None,
@@ -72,7 +76,9 @@ def apply_harness(config: AlgorithmConfig, env: str, env_config: dict[str, Any],
         .multi_agent(policies={SHARED_MODULE},
                      policy_mapping_fn=lambda agent_id, episode, **kw: SHARED_MODULE)
         .training(train_batch_size_per_learner=train_batch_size)
-        .learners(num_learners=0)
+        .learners(num_learners=0,
+                  learner_config_dict={**config.learner_config_dict,
+                                       TORCH_THREADS_KEY: settings.torch_threads})
         .evaluation(evaluation_interval=settings.evaluation_interval or None,
                     evaluation_duration=settings.evaluation_episodes,
                     evaluation_duration_unit="episodes",

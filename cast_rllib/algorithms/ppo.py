@@ -73,9 +73,9 @@ def cast_ppo_config(n_predators: int = 3, variant: str = "nonlinear", method: st
         .training(lr=settings.lr, gamma=settings.gamma, lambda_=settings.lambda_,
                   minibatch_size=settings.minibatch_size, num_epochs=settings.num_epochs,
                   entropy_coeff=settings.entropy_coeff, vf_clip_param=settings.vf_clip_param)
-        .learners(learner_class=CASTPPOTorchLearner,
-                  learner_config_dict={STATE_KEY: red.to_dict()})
+        .learners(learner_class=CASTPPOTorchLearner)
     )
+    config.learner_config_dict[STATE_KEY] = red.to_dict()
     apply_overrides(config, overrides)
     validate_config(config)
     return config

@@ -83,10 +83,14 @@ def episodes_to_arrays(episodes: Sequence, agent_ids: list[str] | None = None,
             actions[i, :t, j] = np.asarray(sa.get_actions(slice(0, t)))
             rewards[i, :t, j] = np.asarray(sa.get_rewards(slice(0, t)))
             if with_infos:
-                for step, info in enumerate(sa.get_infos(slice(1, t + 1))):
-                    for key in INFO_KEYS:
-                        if key in info:
-                            infos[key][i, step, j] = info[key]
+                step_infos = sa.get_infos(slice(1, t + 1))
+                for key in INFO_KEYS:
+                    if all(key in info for info in step_infos):  # the usual case: one copy
+                        infos[key][i, :t, j] = [info[key] for info in step_infos]
+                    else:
+                        for step, info in enumerate(step_infos):
+                            if key in info:
+                                infos[key][i, step, j] = info[key]
     mask = np.arange(t_max)[None, :] < lengths[:, None]
     q = rewards.sum(axis=1).mean(axis=1)
     batch = TrajectoryBatch(obs=obs[:, :t_max], actions=actions, episode_return=q, mask=mask,

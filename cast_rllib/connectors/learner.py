@@ -5,6 +5,10 @@ see raw episodes (``rllib-2.61`` notes §1, §4), so this subclass
 
 * inserts :class:`RewardRedistribution` *before* ``AddOneTsToEpisodesAndTruncate`` (raw T-step
   episodes; GAE later reads the rewritten rewards) and asserts the resulting order;
+* builds the train batch in one pass where the episodes allow it
+  (:class:`~cast_rllib.connectors.train_batch.CompleteEpisodesToTrainBatch` in place of
+  RLlib's seven episode-to-batch pieces, its GAE reading the lengths it records; the same
+  batch, ``learner_config_dict["bulk_train_batch"] = False`` keeps the stock pieces);
 * adds the connector's state (decomposer weights, optimisers, normaliser statistics, counters
   and, optionally, the trajectory buffer) to ``get_state``/``set_state``, hence to every
   algorithm checkpoint.
@@ -17,11 +21,15 @@ from __future__ import annotations
 from typing import Any
 
 from ray.rllib.algorithms.ppo.torch.ppo_torch_learner import PPOTorchLearner
-from ray.rllib.connectors.learner import AddOneTsToEpisodesAndTruncate
+from ray.rllib.connectors.learner import (AddOneTsToEpisodesAndTruncate,
+                                          GeneralAdvantageEstimation)
 
 from cast_rllib.connectors.reward_redistribution import RewardRedistribution
+from cast_rllib.connectors.train_batch import (REPLACED, CompleteEpisodesToTrainBatch,
+                                               GeneralAdvantageEstimationFromLengths)
 
 STATE_KEY = "reward_redistribution"
+BULK_KEY = "bulk_train_batch"
 
 
 class CASTPPOTorchLearner(PPOTorchLearner):
@@ -37,10 +45,16 @@ class CASTPPOTorchLearner(PPOTorchLearner):
         options: dict[str, Any] = dict(self.config.learner_config_dict.get(STATE_KEY, {}))
         self.reward_redistribution = RewardRedistribution(config=options)
         pipeline = self._learner_connector
-        pipeline.insert_before(AddOneTsToEpisodesAndTruncate, self.reward_redistribution)
+        if self.config.learner_config_dict.get(BULK_KEY, True):
+            _install_bulk_train_batch(pipeline)
+        first = type(pipeline.connectors[0]) if pipeline.connectors else None
+        anchor = (CompleteEpisodesToTrainBatch if first is CompleteEpisodesToTrainBatch
+                  else AddOneTsToEpisodesAndTruncate)
+        pipeline.insert_before(anchor, self.reward_redistribution)
         names = [type(c).__name__ for c in pipeline.connectors]
-        if names.index("RewardRedistribution") + 1 != names.index("AddOneTsToEpisodesAndTruncate"):
-            raise RuntimeError(f"RewardRedistribution was not placed before AddOneTs: {names}")
+        if names.index("RewardRedistribution") + 1 != names.index(anchor.__name__):
+            raise RuntimeError(f"RewardRedistribution was not placed before "
+                               f"{anchor.__name__}: {names}")
 
     def get_state(self, components=None, *, not_components=None, **kwargs) -> dict[str, Any]:
         state = super().get_state(components, not_components=not_components, **kwargs)
@@ -52,3 +66,19 @@ class CASTPPOTorchLearner(PPOTorchLearner):
         super().set_state(state)
         if STATE_KEY in state:
             self.reward_redistribution.set_state(state[STATE_KEY])
+
+
+def _install_bulk_train_batch(pipeline) -> None:
+    """Swap RLlib's episode-to-batch pieces (when they stand exactly as PPO builds them, no
+    user piece among them) and its GAE for the one-pass versions of ``train_batch``."""
+    pieces = list(pipeline.connectors)
+    kinds = [type(c) for c in pieces]
+    n = len(REPLACED)
+    if kinds[:n] != list(REPLACED) or kinds[n + 1:] != [GeneralAdvantageEstimation] or \
+            type(pieces[n]).__name__ != "NumpyToTensor":
+        return
+    gae = pieces[n + 1]
+    for kind in REPLACED + (GeneralAdvantageEstimation,):
+        pipeline.remove(kind)
+    pipeline.prepend(CompleteEpisodesToTrainBatch(stock_pieces=pieces[:n]))
+    pipeline.append(GeneralAdvantageEstimationFromLengths(gamma=gae.gamma, lambda_=gae.lambda_))
