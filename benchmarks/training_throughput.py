@@ -40,6 +40,7 @@ from ray.rllib.env.multi_agent_env import MultiAgentEnv
 from ray.tune.registry import register_env
 
 from cast_rllib.algorithms import cast_ppo_config
+from cast_rllib.connectors import background_fit
 from cast_rllib.envs import preset_for
 
 
@@ -154,6 +155,7 @@ def measure(config: PPOConfig, iterations: int, warmup: int) -> dict[str, float]
                 "connector": parts[2] / iterations}
     finally:
         algo.stop()
+        background_fit.shutdown()  # no pending fit may run on into the next row
         torch.set_num_threads(threads)  # the next row starts from the process default
 
 

@@ -50,6 +50,24 @@ def test_batch_env_matches_single_envs(n_predators, variant, prey, mode) -> None
         batch.step(actions)
 
 
+def test_row_order_is_rllibs_for_any_agent_names() -> None:
+    """The forward pass batches agents in the order RLlib's env-to-module pipeline iterates
+    them (a set, whose order depends on the names' hashes): checked on many name sets."""
+    from ray.rllib.env.multi_agent_episode import MultiAgentEpisode
+
+    from cast_rllib.algorithms.batched_env_runner import _RowLayout
+
+    for n in range(1, 41):
+        for prefix in ("predator_", "agent", "a"):
+            ids = [f"{prefix}{i}" for i in range(n)]
+            episode = MultiAgentEpisode()
+            episode.add_env_reset(observations={a: np.zeros(2) for a in ids},
+                                  infos={a: {} for a in ids})
+            layout = _RowLayout(ids, [episode])
+            expected = [ids.index(a) for a in episode.get_agents_that_stepped()]
+            assert layout.by_module[next(iter(layout.by_module))].tolist() == expected
+
+
 def _equal(x, y) -> bool:
     """Deep equality of episode data: same types, dtypes, shapes and values."""
     if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):

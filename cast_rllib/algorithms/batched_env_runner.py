@@ -234,7 +234,9 @@ class _RowLayout:
         self.episodes = list(episodes)
         column = {aid: j for j, aid in enumerate(agent_ids)}
         n = len(agent_ids)
-        order = list(set(dict.fromkeys(agent_ids)))  # as get_agents_that_stepped() iterates
+        # get_agents_that_stepped() is set(<the last observation dict>.keys()): a set grown key
+        # by key (set(a_dict) would be presized and may iterate in another order)
+        order = list(set(dict.fromkeys(agent_ids).keys()))
         by_module: dict[str, list[int]] = {}
         for b, episode in enumerate(self.episodes):
             for aid in order:
