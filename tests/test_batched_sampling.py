@@ -40,7 +40,8 @@ def test_batch_env_matches_single_envs(n_predators, variant, prey, mode) -> None
                 o, r, term, _, info = env.step(dict(zip(env.possible_agents, actions[i].tolist())))
                 assert np.array_equal(step.obs[i], np.stack(list(o.values())))
                 assert step.rewards[i].tolist() == list(r.values())
-                assert step.individual[i].tolist() == [x["individual_reward"] for x in info.values()]
+                assert step.individual[i].tolist() == [x["individual_reward"]
+                                                       for x in info.values()]
                 assert step.transformed[i].tolist() == [x["transformed_reward"]
                                                         for x in info.values()]
                 assert all(x["team_reward"] == step.team[i] for x in info.values())

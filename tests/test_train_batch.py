@@ -58,7 +58,8 @@ def test_user_learner_connector_keeps_stock_pieces() -> None:
     config = tiny_config("gt").learners(learner_connector=lambda *a, **k: _Identity())
     algo = config.build_algo()
     try:
-        names = [type(c).__name__ for c in algo.learner_group._learner._learner_connector.connectors]
+        pipeline = algo.learner_group._learner._learner_connector
+        names = [type(c).__name__ for c in pipeline.connectors]
         assert "CompleteEpisodesToTrainBatch" not in names and "_Identity" in names
         assert names.index("RewardRedistribution") + 1 == \
             names.index("AddOneTsToEpisodesAndTruncate")

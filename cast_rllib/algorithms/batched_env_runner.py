@@ -58,9 +58,9 @@ class BatchedMultiAgentEnvRunner(CountingMultiAgentEnvRunner):
 
     def __init__(self, *args, **kwargs) -> None:
         self._batch: PredatorPreyBatch | None = None
-        super().__init__(*args, **kwargs)
         self._get_actions = GetActions()
-        self._batch = self._make_batch()
+        super().__init__(*args, **kwargs)
+        self._batch = self._make_batch()  # the module exists only now
 
     @property
     def batched(self) -> bool:
@@ -68,15 +68,15 @@ class BatchedMultiAgentEnvRunner(CountingMultiAgentEnvRunner):
 
     def make_env(self) -> None:
         super().make_env()
-        if hasattr(self, "_get_actions"):  # a rebuilt env after construction
-            self._batch = self._make_batch()
+        self._batch = self._make_batch()
 
     # ------------------------------------------------------------------ eligibility
     def _make_batch(self) -> PredatorPreyBatch | None:
         """The batched env, or ``None`` where the stock path must run (see module doc)."""
         from cast_rllib.envs.registration import PredatorPreyMultiAgentEnv
 
-        if self.env is None or self.module is None or not self.episodes_to_numpy:
+        if (self.env is None or getattr(self, "module", None) is None
+                or not getattr(self, "episodes_to_numpy", False)):
             return None
         if self.config.batch_mode != "complete_episodes":
             return None

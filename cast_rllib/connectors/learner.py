@@ -45,10 +45,8 @@ class CASTPPOTorchLearner(PPOTorchLearner):
         options: dict[str, Any] = dict(self.config.learner_config_dict.get(STATE_KEY, {}))
         self.reward_redistribution = RewardRedistribution(config=options)
         pipeline = self._learner_connector
-        if self.config.learner_config_dict.get(BULK_KEY, True):
-            _install_bulk_train_batch(pipeline)
-        first = type(pipeline.connectors[0]) if pipeline.connectors else None
-        anchor = (CompleteEpisodesToTrainBatch if first is CompleteEpisodesToTrainBatch
+        bulk = self.config.learner_config_dict.get(BULK_KEY, True)
+        anchor = (CompleteEpisodesToTrainBatch if bulk and _install_bulk_train_batch(pipeline)
                   else AddOneTsToEpisodesAndTruncate)
         pipeline.insert_before(anchor, self.reward_redistribution)
         names = [type(c).__name__ for c in pipeline.connectors]
@@ -68,17 +66,19 @@ class CASTPPOTorchLearner(PPOTorchLearner):
             self.reward_redistribution.set_state(state[STATE_KEY])
 
 
-def _install_bulk_train_batch(pipeline) -> None:
+def _install_bulk_train_batch(pipeline) -> bool:
     """Swap RLlib's episode-to-batch pieces (when they stand exactly as PPO builds them, no
-    user piece among them) and its GAE for the one-pass versions of ``train_batch``."""
+    user piece among them) and its GAE for the one-pass versions of ``train_batch``; whether
+    it did."""
     pieces = list(pipeline.connectors)
     kinds = [type(c) for c in pieces]
     n = len(REPLACED)
     if kinds[:n] != list(REPLACED) or kinds[n + 1:] != [GeneralAdvantageEstimation] or \
             type(pieces[n]).__name__ != "NumpyToTensor":
-        return
+        return False
     gae = pieces[n + 1]
     for kind in REPLACED + (GeneralAdvantageEstimation,):
         pipeline.remove(kind)
     pipeline.prepend(CompleteEpisodesToTrainBatch(stock_pieces=pieces[:n]))
     pipeline.append(GeneralAdvantageEstimationFromLengths(gamma=gae.gamma, lambda_=gae.lambda_))
+    return True
