@@ -229,7 +229,7 @@ class PredatorPreyEnv(ParallelEnv):
         individual, catches = individual_rewards(self.world)
         transformed = transformed_rewards(individual, self._mixing_t)
         ind_list, tr_list = individual.tolist(), transformed.tolist()
-        team = float(team_reward(transformed))
+        team = sum(tr_list)  # what team_reward computes, faster on one env's list
         self.episode_return += team
         done = self.t >= self.max_steps
         mode = self.config.reward_mode
