@@ -47,7 +47,7 @@ def fit_throughput(n_agents: int, batch_size: int = 512, steps: int = 10) -> tup
                             rng.integers(0, 5, (b, 25, n_agents)),
                             rng.normal(size=b).astype(np.float32))
     model = CASTModel(CASTConfig(obs_dim=obs_dim, n_actions=5, n_agents=n_agents,
-                                 batch_size=batch_size, val_fraction=0.0))
+                                 batch_size=batch_size, val_fraction=0.0, inv_restarts=1))
     model.fit(batch, trans_steps=2, inv_steps=2)
     t0 = time.perf_counter()
     model.fit(batch, trans_steps=steps, inv_steps=0)
