@@ -11,14 +11,16 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing as mp
 import os
+import threading
+import time
 from collections.abc import Iterator
 
 import torch
 
-from cast_rllib.connectors.background_fit import PARENT_POLL_SECONDS, exit_with_parent
 from cast_rllib.decomposition import CASTModel, TrajectoryBatch
 from cast_rllib.decomposition.synthetic import collect_env_episodes
 
+PARENT_POLL_SECONDS = 1.0  # how often a producer checks that its consumer is still alive
 STREAM_SEED = 1000  # chunk k of a stream is rolled out with seed STREAM_SEED + k
 INV_SEED = 5000  # the iVAE stage's fresh episodes (test episodes: seed 1)
 
@@ -34,6 +36,18 @@ class StreamSpec:
     next_obs: bool = False
     prey: str = "random"
     producers: int = 1  # rollout processes
+
+
+def exit_with_parent(parent_pid: int, poll_seconds: float) -> None:
+    """A daemon thread ends this process once it has been re-parented (its parent died
+    without stopping it); polling ``os.getppid`` works on every POSIX system."""
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(poll_seconds)
+        os._exit(0)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
 
 
 def _rollouts(spec: StreamSpec, indices: range, queue, parent: int) -> None:

@@ -11,25 +11,28 @@ Rows, per N (nonlinear episodic Predator-Prey), all in this one process, one aft
   ``bulk_train_batch=False``): the path before the batched one;
 * ``gt``: the same with the defaults (batched sampling, one-pass train batch, one torch
   thread);
-* ``cast``: the defaults with the CAST reward model (background fits every 10 iterations,
-  one torch thread in the fit's worker process); ``cast, fit 2 threads``: the same fits on two
-  threads (they then share the trainer's core).
+* ``cast``: the defaults with the CAST reward model (background fits every 10 iterations in
+  the fit worker, one torch thread); ``cast, fit 2 threads``: the same fits on two threads
+  (they then share the trainer's core). ``--cast JSON`` overrides their redistribution
+  settings.
 
 Every PPO row uses ``cast_ppo_config``'s defaults otherwise (80 envs per runner, minibatch 500
 x 3 epochs, 2000 env steps per iteration) and no evaluation. Each row: ``--warmup`` untimed
-iterations (they hold the first, synchronous fit), then ``--iterations`` timed ones (a
-multiple of ``fit_every``, so the cast row pays for its fits); the anchor runs fewer above
-N=3 (``--anchor-iterations``, after one warm-up). Besides env steps/s, each row prints where
-an iteration's time goes (RLlib's smoothed timers: sampling, learner update, and inside the
-update the learner connector pipeline; the rest of the update is the minibatch loop).
+iterations (past the first fit's swap at iteration 12: that fit, with its iVAE restarts, is
+paid once per trial), then ``--iterations`` timed ones (a multiple of ``fit_every``, so the
+cast row pays for its fits); the anchor runs fewer above N=3 (``--anchor-iterations``, after
+one warm-up). Besides env steps/s, each row prints where an iteration's time goes (RLlib's
+timers: sampling, learner update, and inside the update the learner connector pipeline; the
+rest of the update is the minibatch loop).
 
-    python benchmarks/training_throughput.py [--n 3 6 15] [--iterations 20] [--warmup 4]
-        [--rows "mpe2 raw" anchor "gt stock" gt cast "cast, fit 2 threads"]
+    python benchmarks/training_throughput.py [--n 3 6 15] [--iterations 20] [--warmup 14]
+        [--rows "mpe2 raw" anchor "gt stock" gt cast "cast, fit 2 threads"] [--cast JSON]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
 
 import numpy as np
@@ -40,7 +43,6 @@ from ray.rllib.env.multi_agent_env import MultiAgentEnv
 from ray.tune.registry import register_env
 
 from cast_rllib.algorithms import cast_ppo_config
-from cast_rllib.connectors import background_fit
 from cast_rllib.envs import preset_for
 
 
@@ -122,12 +124,13 @@ def gt_stock(n: int) -> PPOConfig:
 
 
 ROWS = {
-    "anchor": anchor_config,
-    "gt stock": gt_stock,
-    "gt": lambda n: cast_ppo_config(n, "nonlinear", "gt", ppo=NO_EVAL),
-    "cast": lambda n: cast_ppo_config(n, "nonlinear", "cast", ppo=NO_EVAL),
-    "cast, fit 2 threads": lambda n: cast_ppo_config(n, "nonlinear", "cast", ppo=NO_EVAL,
-                                                     redistribution={"async_fit_threads": 2}),
+    "anchor": lambda n, red: anchor_config(n),
+    "gt stock": lambda n, red: gt_stock(n),
+    "gt": lambda n, red: cast_ppo_config(n, "nonlinear", "gt", ppo=NO_EVAL),
+    "cast": lambda n, red: cast_ppo_config(n, "nonlinear", "cast", ppo=NO_EVAL,
+                                           redistribution=red),
+    "cast, fit 2 threads": lambda n, red: cast_ppo_config(
+        n, "nonlinear", "cast", ppo=NO_EVAL, redistribution={**red, "async_fit_threads": 2}),
 }
 
 
@@ -154,8 +157,7 @@ def measure(config: PPOConfig, iterations: int, warmup: int) -> dict[str, float]
                 "sample": parts[0] / iterations, "learn": parts[1] / iterations,
                 "connector": parts[2] / iterations}
     finally:
-        algo.stop()
-        background_fit.shutdown()  # no pending fit may run on into the next row
+        algo.stop()  # also ends the fit worker: no pending fit runs on into the next row
         torch.set_num_threads(threads)  # the next row starts from the process default
 
 
@@ -164,7 +166,11 @@ def main() -> None:
     ap.add_argument("--n", type=int, nargs="+", default=[3, 6, 15])
     ap.add_argument("--iterations", type=int, default=20,
                     help="timed iterations (a multiple of fit_every = 10)")
-    ap.add_argument("--warmup", type=int, default=4)
+    ap.add_argument("--warmup", type=int, default=14,
+                    help="untimed iterations (past the first fit's swap at iteration 12: the "
+                    "first fit, with its iVAE restarts, is paid once per trial)")
+    ap.add_argument("--cast", default="{}",
+                    help="JSON of RedistributionConfig overrides for the cast rows")
     ap.add_argument("--anchor-iterations", type=int, default=3,
                     help="timed iterations of the (slow) mpe2 anchor above N=3")
     ap.add_argument("--rows", nargs="+", default=["mpe2 raw", *ROWS],
@@ -185,7 +191,7 @@ def main() -> None:
             iterations, warmup = args.iterations, args.warmup
             if name == "anchor" and n > 3:
                 iterations, warmup = args.anchor_iterations, 1
-            m = measure(make(n), iterations, warmup)
+            m = measure(make(n, json.loads(args.cast)), iterations, warmup)
             speeds[name] = m["rate"]
             ratios = [f"{m['rate'] / speeds[ref]:.2f}" if ref in speeds else ""
                       for ref in ("mpe2 raw", "gt")]

@@ -97,8 +97,11 @@ def test_submit_runs_the_sweep_on_both_nodes(cluster, tmp_path) -> None:
 def test_sweep_survives_a_killed_worker_node(cluster, tmp_path) -> None:
     name = "cluster_kill"
     outcome: dict = {}
+    # one CPU per trial, its fit worker included, so that one trial runs on each node and
+    # every trial fits on the node that survives
     job = threading.Thread(target=lambda: outcome.update(
-        _submit(cluster, name, tmp_path / "runs", iterations=4)))
+        _submit(cluster, name, tmp_path / "runs", iterations=4, cpus_per_trial=0.5,
+                redistribution={"async_fit_cpus": 0.5})))
     job.start()
     deadline = time.monotonic() + 300
     killed = False

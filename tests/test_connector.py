@@ -45,9 +45,25 @@ class KnownDecomposer:
 register_method("known", lambda obs_dim, n_actions, n_agents, seed, options: KnownDecomposer())
 
 
+class ScoredDecomposer(KnownDecomposer):
+    """Its k-th fit reports the held-out R^2 of Q ``SCORES[k]``."""
+
+    SCORES = (0.1, float("nan"), 0.6, 0.2)
+
+    def fit(self, batch: TrajectoryBatch, **kwargs) -> dict[str, float]:
+        self.fits += 1
+        return {"loss_trans": 0.5, "val_r2_trans": self.SCORES[self.fits - 1]}
+
+
+register_method("scored", lambda obs_dim, n_actions, n_agents, seed, options: ScoredDecomposer())
+
+
 @pytest.fixture(scope="module")
 def known_algo():
-    algo = tiny_config("known", sign=-1, redistribution={"warmup_episodes": 1},
+    # in-process fits: the test module that defines KnownDecomposer is not importable by Ray
+    # workers
+    algo = tiny_config("known", sign=-1,
+                       redistribution={"warmup_episodes": 1, "async_fit": False},
                        ppo={"lambda_": 1.0}).build_algo()
     yield algo
     algo.stop()
@@ -112,7 +128,7 @@ def _episodes(n: int = 6, seed: int = 0):
 def test_reward_model_never_reads_infos() -> None:
     episodes, module = _episodes(40)
     piece = RewardRedistribution(config={"method": "cast", "warmup_episodes": 1, "fit_every": 1,
-                                         "trans_steps": 3, "inv_steps": 3,
+                                         "trans_steps": 3, "inv_steps": 3, "async_fit": False,
                                          "decomposer": {"batch_size": 16}})
     twin = copy.deepcopy(piece)
     poisoned = copy.deepcopy(episodes)
@@ -129,6 +145,30 @@ def test_reward_model_never_reads_infos() -> None:
                                           b.agent_episodes[aid].get_rewards())
     assert piece.n_fits == 1
     assert not np.allclose(episodes[0].agent_episodes["predator_0"].get_rewards()[:-1], 0)
+
+
+def test_readiness_rule_keeps_q_until_a_fit_explains_it() -> None:
+    """``ready_r2``: the env's episodic reward stays until a fit's held-out R^2 of Q reaches
+    the threshold (a NaN score does not), then the redistributed one, also after a worse fit;
+    the state survives a checkpoint."""
+    episodes, module = _episodes(4)
+    env_rewards = _rewards(episodes)
+    config = {"method": "scored", "warmup_episodes": 1, "fit_every": 1, "async_fit": False,
+              "ready_r2": 0.5}
+    piece = RewardRedistribution(config=config)
+    got = _run_calls(piece, module, episodes, 2)  # fits scoring 0.1, NaN
+    for rewards in got:
+        np.testing.assert_array_equal(rewards, env_rewards)
+    assert not piece.ready
+    resumed = RewardRedistribution(config=config)
+    resumed.set_state(piece.get_state())
+    for p in (piece, resumed):
+        later = _run_calls(p, module, episodes, 2)  # fits scoring 0.6 (ready), 0.2
+        assert p.ready and p.n_fits == 4
+        for rewards in later:
+            assert not np.array_equal(rewards, env_rewards)
+    unguarded = RewardRedistribution(config={**config, "ready_r2": None})
+    assert not np.array_equal(_run_calls(unguarded, module, episodes, 1)[0], env_rewards)
 
 
 def test_fragments_are_refused() -> None:
@@ -193,31 +233,40 @@ def _run_calls(piece, module, episodes, calls) -> list[np.ndarray]:
 def test_async_fit_swaps_in_at_fixed_iterations() -> None:
     episodes, module = _episodes(10)
     piece = RewardRedistribution(config=ASYNC)
-    _run_calls(piece, module, episodes, 1)  # the first fit is synchronous
-    assert piece.n_fits == 1 and piece._pending is None
-    first = piece.decomposer
-    _run_calls(piece, module, episodes, 2)  # iteration 3 starts a background fit
-    assert piece._pending is not None and piece._swap_at == 5
+    env_rewards = _rewards(episodes)
+    first = _run_calls(piece, module, episodes, 2)  # iteration 1 starts the first fit
+    assert piece._pending is not None and piece._swap_at == 3 and piece.n_fits == 0
+    for rewards in first:  # no model yet: the env's episodic rewards stay
+        np.testing.assert_array_equal(rewards, env_rewards)
     _run_calls(piece, module, episodes, 1)
-    assert piece.decomposer is first and piece.n_fits == 1  # not before iteration 5
+    assert piece.n_fits == 1 and piece._swap_at == 5  # swapped in, the next one started
+    model = piece.decomposer
     _run_calls(piece, module, episodes, 1)
-    assert piece.n_fits == 2 and piece.decomposer is not first
-    assert piece.decomposer.trans_updates == 6  # the trained copy carries on the updates
-    assert piece._swap_at == 7  # ... and the next fit started at once
+    assert piece.decomposer is model and piece.n_fits == 1  # not before iteration 5
+    _run_calls(piece, module, episodes, 1)
+    assert piece.n_fits == 2 and piece.decomposer is not model
+    assert piece.decomposer.trans_updates == 6  # the worker's copy carries on the updates
+    assert piece._swap_at == 7
+    piece.close()
 
 
 def test_async_fit_is_reproducible_and_resumes_exactly() -> None:
     episodes, module = _episodes(10)
     a, b = RewardRedistribution(config=ASYNC), RewardRedistribution(config=ASYNC)
-    ra, rb = _run_calls(a, module, episodes, 7), _run_calls(b, module, episodes, 3)
+    ra = _run_calls(a, module, episodes, 7)
+    a.close()  # one fit worker at a time (each holds one of the test machine's CPUs)
+    rb = _run_calls(b, module, episodes, 3)
     for x, y in zip(ra, rb):
         np.testing.assert_array_equal(x, y)
     assert b._pending is not None  # checkpoint while a background fit is in flight
+    state = b.get_state()
+    b.close()
     resumed = RewardRedistribution(config=ASYNC)
-    resumed.set_state(b.get_state())
+    resumed.set_state(state)
     assert resumed._pending is not None and resumed._swap_at == b._swap_at
     for x, y in zip(ra[3:], _run_calls(resumed, module, episodes, 4)):
         np.testing.assert_array_equal(x, y)
+    resumed.close()
     assert resumed.n_fits == a.n_fits == 3
     assert not np.array_equal(ra[3], ra[5])  # the swapped-in fit changed the rewards
 
@@ -225,28 +274,43 @@ def test_async_fit_is_reproducible_and_resumes_exactly() -> None:
 def test_background_fit_equals_an_in_process_fit() -> None:
     import torch
 
-    from cast_rllib.connectors.background_fit import submit_fit
+    from cast_rllib.connectors.background_fit import FitWorker, fit_result
+    from cast_rllib.connectors.buffer import TrajectoryBuffer
     from cast_rllib.decomposition import CASTConfig, CASTModel
     from cast_rllib.decomposition.synthetic import synthetic_batch
 
     batch, _ = synthetic_batch(64, horizon=4, n_agents=3, obs_dim=5, seed=0)
     model = CASTModel(CASTConfig(obs_dim=5, n_actions=5, n_agents=3, batch_size=16))
-    fitted, info, seconds = submit_fit(copy.deepcopy(model), batch, 3, 3).result()
+    buffer = TrajectoryBuffer(50)
+    buffer.add(batch.select(np.arange(40)))
+    worker = FitWorker()
+    try:
+        worker.load(model, buffer)
+        worker.add(batch.select(np.arange(40, 64)))  # the replica turns over like the buffer
+        fitted, info, seconds = fit_result(worker.fit(3, 3))
+    finally:
+        worker.close()
+    buffer.add(batch.select(np.arange(40, 64)))
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the worker's setting (async_fit_threads)
     try:
-        expected = model.fit(batch, trans_steps=3, inv_steps=3)
+        expected = model.fit(buffer.as_batch(), trans_steps=3, inv_steps=3)
     finally:
         torch.set_num_threads(threads)
     assert info == expected and seconds > 0
     np.testing.assert_array_equal(fitted.redistribute(batch), model.redistribute(batch))
     assert fitted.trans_updates == model.trans_updates == 3
+    fitted.fit(batch, trans_steps=1, inv_steps=1)  # the returned copy is writable
 
 
 _PARENT_SCRIPT = """
-import os, time
-from cast_rllib.connectors import background_fit
-print(background_fit.executor().submit(os.getpid).result(), flush=True)
+import time
+import ray
+from cast_rllib.connectors.background_fit import FitWorker
+from cast_rllib.connectors.buffer import TrajectoryBuffer
+worker = FitWorker()
+worker.load(None, TrajectoryBuffer(1))
+print(ray.get(worker._actor.ready.remote()), flush=True)
 time.sleep(600)
 """
 
@@ -282,24 +346,6 @@ def test_fit_worker_exits_when_its_parent_is_killed() -> None:
     if alive:
         os.kill(worker, signal.SIGKILL)
     assert not alive, f"fit worker {worker} outlived its killed parent {parent.pid}"
-
-
-def test_buffer_snapshot_is_a_compact_independent_copy() -> None:
-    from cast_rllib.connectors.buffer import TrajectoryBuffer
-    from cast_rllib.decomposition.synthetic import synthetic_batch
-
-    batch, _ = synthetic_batch(7, horizon=4, n_agents=3, obs_dim=5, seed=0)
-    buffer = TrajectoryBuffer(5)
-    buffer.add(batch)  # 7 episodes into 5 slots: the ring has turned over
-    snap = buffer.snapshot()
-    before, got = buffer.as_batch(), snap.as_batch()
-    for name in ("obs", "next_obs", "actions", "episode_return", "mask"):
-        np.testing.assert_array_equal(getattr(got, name), getattr(before, name))
-    assert snap.capacity == len(snap) == 5
-    kept = before.obs.copy()
-    buffer.add(batch.select(np.arange(3)))  # the live buffer changes, the snapshot does not
-    np.testing.assert_array_equal(snap.as_batch().obs, kept)
-    assert not np.array_equal(buffer.as_batch().obs, kept)
 
 
 def test_use_next_obs_in_the_connector() -> None:

@@ -494,3 +494,19 @@ def test_decomposition_does_not_import_ray() -> None:
             "cast_rllib.decomposition.metrics; "
             "assert not [m for m in sys.modules if m == 'ray' or m.startswith('ray.')], 'ray'")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_heldout_r2_of_q_tells_an_explained_return_from_noise() -> None:
+    """``val_r2_trans`` (the readiness score): high when Q is a function of the episodes
+    (synthetic mixture: 0.87-0.91 over three seeds), ~0 when the same returns are shuffled
+    across episodes (-0.001-0.008)."""
+    batch, _ = synthetic_batch(400, horizon=10, n_agents=3, obs_dim=5, seed=0)
+    shuffled = TrajectoryBatch(obs=batch.obs, actions=batch.actions, mask=batch.mask,
+                               episode_return=np.random.default_rng(0).permutation(
+                                   batch.episode_return))
+    scores = []
+    for data in (batch, shuffled):
+        model = CASTModel(CASTConfig(obs_dim=5, n_actions=5, n_agents=3, batch_size=32,
+                                     val_fraction=0.25))
+        scores.append(model.fit(data, trans_steps=200, inv_steps=0)["val_r2_trans"])
+    assert scores[0] > 0.7 and scores[1] < 0.2, scores

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -33,9 +35,11 @@ def test_cast_trains_reports_metrics_and_restores_exactly(tmp_path) -> None:
             result = algo.train()
         for key in FLAT_KEYS:
             assert key in result, key
-            assert math.isfinite(result[key]), (key, result[key])
-        # fit_every 1: a synchronous first fit at iteration 1, background fits started at 2
-        # (swapped in at 3) and at 3 (still pending when the checkpoint is taken)
+            # no held-out split in fits of < 20 episodes; no catch in a tiny iteration maybe
+            if key not in ("decomposition/val_r2_trans", "decomposition/catch_attribution"):
+                assert math.isfinite(result[key]), (key, result[key])
+        # fit_every 1: background fits started at iterations 1, 2 (swapped in at 2, 3) and 3
+        # (still pending when the checkpoint is taken)
         assert _connector(algo).n_fits == 2 and _connector(algo)._swap_at == 4
         sampled = algo.env_runner.sample(num_episodes=4, random_actions=True)
         probe = episodes_to_arrays(sampled).batch
@@ -53,6 +57,31 @@ def test_cast_trains_reports_metrics_and_restores_exactly(tmp_path) -> None:
         assert math.isfinite(result["decomposition/spearman_individual"])
     finally:
         restored.stop()
+
+
+_TOP_LEVEL_SCRIPT = """
+from cast_rllib.algorithms import cast_ppo_config
+
+config = cast_ppo_config(n_predators=3, method="cast", ppo={ppo!r}, redistribution={red!r})
+algo = config.build_algo()
+for _ in range(3):
+    result = algo.train()
+print("fits", algo.learner_group._learner.reward_redistribution.n_fits, flush=True)
+algo.stop()
+"""
+
+
+def test_background_fit_from_a_top_level_script(tmp_path) -> None:
+    """The README's snippet pasted into a file without an ``if __name__ == "__main__":``
+    guard trains through background fits (the fit worker never re-imports the script)."""
+    from rllib_helpers import TINY_PPO
+
+    script = tmp_path / "user_script.py"
+    script.write_text(_TOP_LEVEL_SCRIPT.format(ppo=TINY_PPO, red=FAST_FIT))
+    done = subprocess.run([sys.executable, str(script)], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-4000:]
+    assert "fits 2" in done.stdout  # swapped in at iterations 2 and 3
 
 
 def test_cast_ppo_config_reuse_on_another_env() -> None:

@@ -13,12 +13,15 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from ray.rllib.algorithms.ppo import PPOConfig
+from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
+from ray.rllib.algorithms.ppo import PPO, PPOConfig
+from ray.tune.execution.placement_groups import PlacementGroupFactory
 
 from cast_rllib.algorithms.harness import (SHARED_MODULE, HarnessSettings, apply_harness,
                                           apply_overrides, resolve_env)
 from cast_rllib.configuration import check_keys
 from cast_rllib.connectors import CASTPPOTorchLearner, RedistributionConfig
+from cast_rllib.connectors.background_fit import fit_worker_bundle
 from cast_rllib.connectors.learner import STATE_KEY
 from cast_rllib.connectors.methods import check_method
 
@@ -38,6 +41,23 @@ class PPOSettings(HarnessSettings):
     # The only reward may be a large terminal Q: never clip the value loss (notes §2, §9).
     vf_clip_param: float = math.inf
     hidden: tuple[int, ...] = (64, 64)  # Table A2: policy/critic FC64-FC64
+
+
+class CASTPPO(PPO):
+    """RLlib's PPO whose resource request also holds the CPU of the background reward-model
+    fit (a Tune trial of it reserves that bundle; ``RedistributionConfig.async_fit``)."""
+
+    @classmethod
+    def default_resource_request(cls, config):
+        request = super().default_resource_request(config)
+        if not isinstance(config, AlgorithmConfig):
+            config = cls.get_default_config().update_from_dict(config)
+        options = dict(config.learner_config_dict.get(STATE_KEY) or {})
+        bundle = fit_worker_bundle(options.pop("method", "episodic"), options)
+        if bundle is None:
+            return request
+        return PlacementGroupFactory(list(request.bundles) + [bundle],
+                                     strategy=request.strategy)
 
 
 def cast_ppo_config(n_predators: int = 3, variant: str = "nonlinear", method: str = "cast",
@@ -67,7 +87,8 @@ def cast_ppo_config(n_predators: int = 3, variant: str = "nonlinear", method: st
                                           "sign": sign, "seed": seed})
     env, env_config = resolve_env(n_predators, variant, seed, env, env_config)
     config = (
-        apply_harness(PPOConfig(), env, env_config, seed, settings, settings.train_batch_size)
+        apply_harness(PPOConfig(algo_class=CASTPPO), env, env_config, seed, settings,
+                      settings.train_batch_size)
         .rl_module(model_config={"fcnet_hiddens": list(settings.hidden),
                                  "vf_share_layers": False})
         .training(lr=settings.lr, gamma=settings.gamma, lambda_=settings.lambda_,

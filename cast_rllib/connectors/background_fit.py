@@ -1,78 +1,130 @@
-"""Decomposer fits in a worker process, overlapping PPO's sampling (``async_fit``).
+"""Decomposer fits in a Ray actor, overlapping PPO's sampling (``async_fit``).
 
 A thread is not enough: the sampler (env stepping, RLlib connectors) and a fit's many small
 torch ops both need the GIL, so a fit thread only progresses in the gaps of the sampler and the
-two end up serialised (measured: ``benchmarks/training_throughput.py``). One spawned worker
-process per Python process (shared by every connector in it, started on first use) runs the
-fits instead; the model and the buffer snapshot travel by pickling, and the fitted model comes
-back the same way, so a background fit computes exactly what the same fit would in-process.
+two end up serialised (measured: ``benchmarks/training_throughput.py``). A :class:`FitWorker`
+actor runs the fits instead, on a CPU that Ray schedules and accounts for (a Tune trial
+reserves it as a bundle of its placement group, see ``fit_worker_bundle``). Ray runs it
+without re-importing the user's ``__main__``, so a plain script without an ``if __name__ ==
+"__main__":`` guard, a notebook and a Tune trial all work alike, and Ray ends it with its
+owner (a trial killed hard leaves no orphan).
 
-The worker exits by itself when the process that started it is gone: a trial killed hard
-(``SIGKILL``, a lost node, Tune stopping a stuck actor) runs no ``atexit``, and the pool's
-worker would otherwise sleep on forever as an orphan, one per killed trial.
+The worker keeps a replica of the trajectory buffer (fed with each iteration's new episodes,
+in order, so it equals the learner's buffer whenever a fit starts) and the model it trains; a
+fit returns a copy of the fitted model, so a background fit computes exactly what the same fit
+would in-process, and only the new episodes travel per iteration.
 """
 
 from __future__ import annotations
 
-import atexit
-import multiprocessing
+import copy
 import os
-import threading
 import time
-from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Any
 
-_EXECUTOR: ProcessPoolExecutor | None = None
-PARENT_POLL_SECONDS = 1.0  # how often the worker checks that its parent is still alive
+from cast_rllib.connectors.buffer import TrajectoryBuffer
+from cast_rllib.ray_session import ensure_ray
+
+START_TIMEOUT_SECONDS = 120.0  # how long a new worker may wait for its CPU before we give up
 
 
-def exit_with_parent(parent_pid: int, poll_seconds: float) -> None:
-    """Worker initializer: a daemon thread ends the worker once it has been re-parented (its
-    parent died without shutting the pool down). Polling ``os.getppid`` works on every POSIX
-    system, unlike Linux's ``PR_SET_PDEATHSIG``."""
+class _FitWorkerActor:
+    """The actor's body: a buffer replica and the model being fitted."""
 
-    def watch() -> None:
-        while os.getppid() == parent_pid:
-            time.sleep(poll_seconds)
-        os._exit(0)
+    def __init__(self, threads: int) -> None:
+        import torch
 
-    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+        torch.set_num_threads(threads)
+        self.model: Any = None
+        self.buffer: TrajectoryBuffer | None = None
 
+    def ready(self) -> int:
+        """The worker's process id, once it runs."""
+        return os.getpid()
 
-def executor() -> ProcessPoolExecutor:
-    """The process's fit worker pool (one spawned worker), started on first use."""
-    global _EXECUTOR
-    if _EXECUTOR is None:
-        _EXECUTOR = ProcessPoolExecutor(max_workers=1,
-                                        mp_context=multiprocessing.get_context("spawn"),
-                                        initializer=exit_with_parent,
-                                        initargs=(os.getpid(), PARENT_POLL_SECONDS))
-        atexit.register(shutdown)
-    return _EXECUTOR
+    def load(self, model: Any, buffer_state: dict) -> None:
+        self.model = copy.deepcopy(model)  # Ray hands numpy arguments over read-only
+        self.buffer = TrajectoryBuffer(1)
+        self.buffer.load_state_dict(buffer_state)
 
+    def add(self, batch: Any) -> None:
+        self.buffer.add(batch)
 
-def _fit_job(model: Any, data: Any, trans_steps: int, inv_steps: int, threads: int):
-    import torch
-
-    torch.set_num_threads(threads)
-    batch = data.as_batch() if hasattr(data, "as_batch") else data
-    start = time.perf_counter()
-    info = model.fit(batch, trans_steps=trans_steps, inv_steps=inv_steps)
-    return model, info, time.perf_counter() - start
+    def fit(self, trans_steps: int, inv_steps: int) -> tuple[Any, dict[str, float], float]:
+        start = time.perf_counter()
+        info = self.model.fit(self.buffer.as_batch(), trans_steps=trans_steps,
+                              inv_steps=inv_steps)
+        return self.model, info, time.perf_counter() - start
 
 
-def submit_fit(model: Any, data: Any, trans_steps: int, inv_steps: int,
-               threads: int = 1) -> Future:
-    """Fit ``model`` on ``data`` (a ``TrajectoryBatch``, or a buffer snapshot with
-    ``as_batch()``) in the worker process; the future yields ``(fitted model, fit info, fit
-    seconds)``. ``model`` itself is left untouched. Both are pickled later, by the executor's
-    feeder thread: pass objects that nothing else changes meanwhile."""
-    return executor().submit(_fit_job, model, data, trans_steps, inv_steps, threads)
+class FitWorker:
+    """Handle on one fit actor (started on first use, killed by :meth:`close`)."""
+
+    def __init__(self, threads: int = 1, cpus: float = 1.0) -> None:
+        self.threads, self.cpus = int(threads), float(cpus)
+        self._actor = None
+        self.synced = False  # whether the actor's model and buffer equal the learner's
+
+    def _start(self):
+        import ray
+
+        ensure_ray()
+        actor = ray.remote(_FitWorkerActor).options(num_cpus=self.cpus).remote(self.threads)
+        ready, _ = ray.wait([actor.ready.remote()], timeout=START_TIMEOUT_SECONDS)
+        if not ready:
+            ray.kill(actor)
+            raise RuntimeError(
+                f"the background reward-model fit needs {self.cpus:g} CPU that Ray could not "
+                f"give within {START_TIMEOUT_SECONDS:.0f} s (in a Tune trial, reserve it: "
+                "the harness's algorithms and sweeps add it to their resource request; your own "
+                "trainable can add fit_worker_bundle()), or set redistribution.async_fit=False "
+                "to fit in the learner")
+        return actor
+
+    def load(self, model: Any, buffer: TrajectoryBuffer) -> None:
+        """Replace the actor's model and buffer replica by copies of these."""
+        if self._actor is None:
+            self._actor = self._start()
+        self._actor.load.remote(model, buffer.state_dict())
+        self.synced = True
+
+    def add(self, batch: Any) -> None:
+        """Append an iteration's episodes to the replica (no-op until :meth:`load`)."""
+        if self.synced:
+            self._actor.add.remote(batch)
+
+    def fit(self, trans_steps: int, inv_steps: int):
+        """Start a fit; an ``ObjectRef`` of ``(fitted model, fit info, fit seconds)`` (pass
+        it to :func:`fit_result`)."""
+        return self._actor.fit.remote(int(trans_steps), int(inv_steps))
+
+    def close(self) -> None:
+        """Kill the actor (a running fit is dropped). After ``ray.shutdown`` there is nothing
+        to kill: Ray ended the actor with its owner."""
+        import ray
+
+        if self._actor is not None and ray.is_initialized():
+            ray.kill(self._actor)
+        self._actor, self.synced = None, False
 
 
-def shutdown() -> None:
-    """Stop the worker process (it is started again on the next ``submit_fit``)."""
-    global _EXECUTOR
-    if _EXECUTOR is not None:
-        _EXECUTOR.shutdown(wait=True, cancel_futures=True)
-        _EXECUTOR = None
+def fit_result(ref) -> tuple[Any, dict[str, float], float]:
+    """Wait for a fit started by :meth:`FitWorker.fit`; the model is a writable copy (Ray
+    hands numpy arrays over read-only)."""
+    import ray
+
+    model, info, seconds = ray.get(ref)
+    return copy.deepcopy(model), info, seconds
+
+
+def fit_worker_bundle(method: str, redistribution: dict[str, Any] | None
+                      ) -> dict[str, float] | None:
+    """The placement-group bundle that a run of ``method`` with these redistribution options
+    needs for its fit worker (``None``: it starts none)."""
+    from cast_rllib.connectors.methods import LEARNED
+    from cast_rllib.connectors.reward_redistribution import RedistributionConfig
+
+    if method not in LEARNED:
+        return None
+    cfg = RedistributionConfig.from_dict({**(redistribution or {}), "method": method})
+    return {"CPU": float(cfg.async_fit_cpus)} if cfg.async_fit else None

@@ -83,16 +83,6 @@ class TrajectoryBuffer:
             "q": self._q[:s].copy(), "lengths": self._lengths[:s].copy(),
         }
 
-    def snapshot(self) -> "TrajectoryBuffer":
-        """A compact, independent copy holding only the stored episodes (what a background
-        fit needs: one observation array, not ``obs`` and ``next_obs`` twice)."""
-        state = self.state_dict()
-        snap = TrajectoryBuffer(max(1, self.size))
-        snap._obs, snap._actions = state["obs"], state["actions"]
-        snap._q, snap._lengths = state["q"], state["lengths"]
-        snap.size = self.size
-        return snap
-
     def load_state_dict(self, state: dict) -> None:
         self.__init__(state["capacity"])
         s = int(state["size"])

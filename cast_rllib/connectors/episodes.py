@@ -18,7 +18,7 @@ import numpy as np
 
 from cast_rllib.decomposition import TrajectoryBatch
 
-INFO_KEYS = ("individual_reward", "transformed_reward", "team_reward")
+INFO_KEYS = ("individual_reward", "transformed_reward", "team_reward", "catches")
 
 
 class IncompleteEpisodeError(ValueError):

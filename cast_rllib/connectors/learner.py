@@ -54,6 +54,10 @@ class CASTPPOTorchLearner(PPOTorchLearner):
             raise RuntimeError(f"RewardRedistribution was not placed before "
                                f"{anchor.__name__}: {names}")
 
+    def shutdown(self) -> None:
+        self.reward_redistribution.close()  # the background fit worker
+        super().shutdown()
+
     def get_state(self, components=None, *, not_components=None, **kwargs) -> dict[str, Any]:
         state = super().get_state(components, not_components=not_components, **kwargs)
         if self._check_component(STATE_KEY, components, not_components):

@@ -7,22 +7,23 @@ and GAE later reads the rewritten rewards; ``rllib-2.61`` notes §1), on each le
    actions, next observations and the env's episodic return Q; **never the infos**) and
    appends them to a bounded FIFO trajectory buffer (paper: ``Phi_m`` replay buffer);
 2. after ``warmup_episodes`` and then every ``fit_every`` iterations (Algorithm 1's M) fits the
-   decomposer on the buffer (``trans_steps`` + ``inv_steps`` updates on minibatches);
-3. rewrites every agent's reward at steps ``0..T-1`` with ``sign * redistribute(batch)``; the
-   artificial bootstrap step that PPO appends afterwards keeps reward 0. Until the first fit,
-   the env's rewards (Q at the last step) are left as they are.
+   decomposer on the buffer (``trans_steps`` + ``inv_steps`` updates on minibatches), by
+   default in a background worker whose fit is swapped in ``fit_every`` iterations later;
+3. once a fitted model explains Q on held-out episodes (``ready_r2``, label-free), rewrites
+   every agent's reward at steps ``0..T-1`` with ``sign * redistribute(batch)``; the
+   artificial bootstrap step that PPO appends afterwards keeps reward 0. Until then, the
+   env's rewards (Q at the last step) are left as they are.
 
 Ground-truth methods (``gt``, ``gt_trans``, ``gt_team``) copy the env's infos instead, and
 ``episodic`` rewrites nothing. The infos are also read, after the rewrite, for the live
-recovery metric (Spearman against the true individual reward) and nothing else.
+recovery metrics (Spearman against the true individual reward, catch attribution) and
+nothing else.
 """
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import time
-from concurrent.futures import Future
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -31,11 +32,11 @@ from ray.rllib.connectors.connector_v2 import ConnectorV2
 from ray.rllib.core import ALL_MODULES
 
 from cast_rllib.configuration import check_keys
-from cast_rllib.connectors.background_fit import submit_fit
+from cast_rllib.connectors.background_fit import FitWorker, fit_result
 from cast_rllib.connectors.buffer import TrajectoryBuffer
 from cast_rllib.connectors.episodes import EpisodeArrays, episodes_to_arrays, write_rewards
 from cast_rllib.connectors.methods import GROUND_TRUTH, LEARNED, check_method
-from cast_rllib.decomposition.metrics import spearman
+from cast_rllib.decomposition.metrics import catch_attribution, spearman
 
 METRIC_PREFIX = "decomposition/"
 
@@ -55,22 +56,26 @@ class RedistributionConfig:
     seed: int = 0
     decomposer: dict[str, Any] = field(default_factory=dict)  # e.g. CASTConfig overrides
     # Episodes per minibatch of each fit, passed to the decomposer as ``batch_size`` unless
-    # ``decomposer`` sets it (None: the decomposer's own default). Paper I.4: 512; ours 128,
-    # the calibration prototype's size: a 50 + 60-update fit costs ~4x less, which is what lets
-    # CAST train at >= 0.85x the speed of reward-model-free PPO on 2 CPUs
-    # (benchmarks/README.md, training throughput).
-    fit_batch_size: int | None = 128
+    # ``decomposer`` sets it (None: the decomposer's own default). Paper I.4: 512; ours 64, so
+    # that Table A3's 50 + 60 updates fit in the fit_every window on the core that sampling
+    # leaves idle (decision "fit-budget").
+    fit_batch_size: int | None = 64
     checkpoint_buffer: bool = True  # put the buffer in checkpoints (exact resume)
-    # Pipelined fits (ours): after the first (synchronous) fit, the fit started at iteration
-    # k runs in a background worker process on a snapshot of the buffer -- on the core that
+    # Background fits (decision "background-fit"): the fit started at iteration k runs in a
+    # FitWorker Ray actor on a copy of the buffer as of iteration k -- on the core that
     # sampling leaves idle -- and is swapped in at iteration k + fit_every (waiting for it if
-    # it has not finished), when the next one starts. The rewards of iterations [k + M,
-    # k + 2M) thus come from the buffer as of iteration k: one fit interval of extra
-    # staleness, but the swap points are fixed, so runs stay reproducible and checkpoints
-    # resume exactly. False: every fit runs in the learner, blocking it.
+    # it has not finished), when the next one starts. The swap points are fixed in
+    # iterations, so runs stay reproducible and checkpoints resume exactly. False: every fit
+    # runs in the learner, blocking it.
     async_fit: bool = True
-    # torch intra-op threads of the background fit's worker process (one core for the fit).
-    async_fit_threads: int = 1
+    async_fit_threads: int = 1  # torch intra-op threads of the fit worker
+    async_fit_cpus: float = 1.0  # CPUs Ray reserves for the fit worker
+    # Readiness (decision "readiness"): PPO keeps the env's episodic reward until a fitted
+    # model's held-out R^2 of Q (``val_r2_trans``, label-free) reaches this; from then on the
+    # redistributed reward. None: redistribute from the first fit on. A fit without a
+    # held-out split (< 20 episodes) scores NaN (not ready); a decomposer that reports no
+    # score (STAS) is not gated.
+    ready_r2: float | None = None
 
     def __post_init__(self) -> None:
         check_method(self.method)
@@ -78,6 +83,10 @@ class RedistributionConfig:
             raise ValueError(f"sign must be +1 or -1, got {self.sign!r}")
         if self.fit_batch_size is not None and int(self.fit_batch_size) < 1:
             raise ValueError(f"fit_batch_size must be >= 1 or None, got {self.fit_batch_size!r}")
+        if not self.async_fit_cpus > 0:
+            raise ValueError(f"async_fit_cpus must be > 0, got {self.async_fit_cpus!r}")
+        if self.ready_r2 is not None and not -1.0 < float(self.ready_r2) <= 1.0:
+            raise ValueError(f"ready_r2 must be None or in (-1, 1], got {self.ready_r2!r}")
         for name in ("buffer_size", "fit_every", "async_fit_threads"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
@@ -111,7 +120,9 @@ class RewardRedistribution(ConnectorV2):
         self.n_fits = 0
         self.agent_ids: list[str] | None = None
         self.last_fit: dict[str, float] = {}
-        self._pending: Future | None = None  # the background fit (async_fit)
+        self.ready = self.cfg.ready_r2 is None  # readiness rule (latched once reached)
+        self._worker = FitWorker(self.cfg.async_fit_threads, self.cfg.async_fit_cpus)
+        self._pending: Any = None  # the background fit: an ObjectRef, or a restored result
         self._swap_at: int | None = None  # the iteration at which it is swapped in
 
     # ------------------------------------------------------------------ pipeline
@@ -129,11 +140,12 @@ class RewardRedistribution(ConnectorV2):
         if method in LEARNED:
             self._ensure_decomposer(arrays, rl_module, episodes)
             self.buffer.add(arrays.batch)
+            self._worker.add(arrays.batch)
             if self._pending is not None and self.iteration >= self._swap_at:
                 timing = self._collect_async_fit()
             if self._should_fit():
                 self.since_fit = 0
-                if self.cfg.async_fit and self.n_fits:
+                if self.cfg.async_fit:
                     self._start_async_fit()
                 else:
                     start = time.perf_counter()
@@ -143,7 +155,7 @@ class RewardRedistribution(ConnectorV2):
                     timing["fit_seconds"] = time.perf_counter() - start
                     timing["fit_wait_seconds"] = timing["fit_seconds"]
                     self._finish_fit(info)
-            if self.n_fits:
+            if self.n_fits and self.ready:
                 new_rewards = self.cfg.sign * self.decomposer.redistribute(arrays.batch)
         elif method in GROUND_TRUTH:
             new_rewards = self._ground_truth(arrays, GROUND_TRUTH[method])
@@ -161,25 +173,36 @@ class RewardRedistribution(ConnectorV2):
     def _finish_fit(self, info: dict[str, float]) -> None:
         self.last_fit = {k: float(v) for k, v in info.items()}
         self.n_fits += 1
+        if not self.ready:  # a decomposer that reports no score (STAS) is not gated
+            score = self.last_fit.get("val_r2_trans")
+            self.ready = score is None or (np.isfinite(score) and score >= self.cfg.ready_r2)
 
     def _start_async_fit(self) -> None:
-        """Fit the decomposer on a snapshot of the buffer in the background worker process
-        (see ``async_fit``); the decomposer in use stays as it is until the swap."""
-        # copies: the executor pickles them later, while the ring buffer keeps changing
-        self._pending = submit_fit(copy.deepcopy(self.decomposer), self.buffer.snapshot(),
-                                   self.cfg.trans_steps, self.cfg.inv_steps,
-                                   self.cfg.async_fit_threads)
+        """Start a fit of the decomposer on the buffer in the fit worker (see ``async_fit``);
+        the decomposer in use stays as it is until the swap."""
+        if not self._worker.synced:
+            self._worker.load(self.decomposer, self.buffer)
+        self._pending = self._worker.fit(self.cfg.trans_steps, self.cfg.inv_steps)
         self._swap_at = self.iteration + self.cfg.fit_every
+
+    def _pending_result(self) -> tuple[Any, dict[str, float], float]:
+        if isinstance(self._pending, tuple):  # restored from a checkpoint
+            return self._pending
+        return fit_result(self._pending)
 
     def _collect_async_fit(self) -> dict[str, float]:
         """Swap in the pending background fit, waiting for it if it is still running."""
         start = time.perf_counter()
-        model, info, seconds = self._pending.result()
+        model, info, seconds = self._pending_result()
         wait = time.perf_counter() - start
         self._pending, self._swap_at = None, None
         self.decomposer = model
         self._finish_fit(info)
         return {"fit_seconds": seconds, "fit_wait_seconds": wait}
+
+    def close(self) -> None:
+        """Stop the fit worker (a pending fit is dropped)."""
+        self._worker.close()
 
     def _ensure_decomposer(self, arrays: EpisodeArrays, rl_module, episodes) -> None:
         dims = (arrays.batch.obs_dim, _n_actions(rl_module, episodes, arrays.agent_ids[0]),
@@ -195,7 +218,13 @@ class RewardRedistribution(ConnectorV2):
         options = dict(self.cfg.decomposer)
         if self.cfg.fit_batch_size is not None:
             options.setdefault("batch_size", self.cfg.fit_batch_size)
-        return LEARNED[self.cfg.method](*self._dims, self.cfg.seed, options)
+        model = LEARNED[self.cfg.method](*self._dims, self.cfg.seed, options)
+        if self.cfg.ready_r2 is not None and getattr(getattr(model, "config", None),
+                                                     "val_fraction", None) == 0:
+            raise ValueError("ready_r2 reads the held-out R^2 of Q, but the decomposer holds "
+                             "no episodes out (val_fraction=0): set ready_r2=None or "
+                             "val_fraction > 0")
+        return model
 
     @staticmethod
     def _ground_truth(arrays: EpisodeArrays, key: str) -> np.ndarray:
@@ -216,9 +245,14 @@ class RewardRedistribution(ConnectorV2):
             truth = arrays.infos[key]
             if not np.isnan(truth[mask]).any():
                 values[name] = float(spearman(seen, truth, mask))
+        catches = arrays.infos["catches"]
+        if not np.isnan(catches[mask]).any():
+            values["catch_attribution"] = catch_attribution(seen, catches, mask)
+        values["ready"] = float(self.ready)
         if self.last_fit:
             values["loss_trans"] = self.last_fit.get("loss_trans", float("nan"))
             values["loss_elbo"] = self.last_fit.get("loss_elbo", float("nan"))
+            values["val_r2_trans"] = self.last_fit.get("val_r2_trans", float("nan"))
         if self.decomposer is not None and hasattr(self.decomposer, "causal_mask"):
             values["causal_mask_density"] = float(self.decomposer.causal_mask(hard=True)
                                                    .astype(bool).mean())
@@ -229,13 +263,14 @@ class RewardRedistribution(ConnectorV2):
     def get_state(self, components=None, *, not_components=None, **kwargs) -> dict[str, Any]:
         pending = None
         if self._pending is not None:  # wait for it, keep it pending: the resume is exact
-            model, info, seconds = self._pending.result()
+            model, info, seconds = self._pending_result()
             pending = {"decomposer": model.state_dict(), "info": dict(info),
                        "seconds": seconds, "swap_at": self._swap_at}
         return {
             "pending_fit": pending,
             "config": self.cfg.to_dict(),
             "iteration": self.iteration, "since_fit": self.since_fit, "n_fits": self.n_fits,
+            "ready": self.ready,
             "agent_ids": self.agent_ids, "last_fit": dict(self.last_fit), "dims": self._dims,
             "decomposer": None if self.decomposer is None else self.decomposer.state_dict(),
             "buffer": self.buffer.state_dict() if self.cfg.checkpoint_buffer else None,
@@ -248,6 +283,7 @@ class RewardRedistribution(ConnectorV2):
                              f"this run uses {self.cfg.method!r}")
         self.iteration, self.since_fit = state["iteration"], state["since_fit"]
         self.n_fits, self.agent_ids = state["n_fits"], state["agent_ids"]
+        self.ready = bool(state.get("ready", self.n_fits > 0 or self.cfg.ready_r2 is None))
         self.last_fit = dict(state["last_fit"])
         self._dims = None if state["dims"] is None else tuple(state["dims"])
         if state["decomposer"] is not None:
@@ -255,13 +291,13 @@ class RewardRedistribution(ConnectorV2):
             self.decomposer.load_state_dict(state["decomposer"])
         if state["buffer"] is not None:
             self.buffer.load_state_dict(state["buffer"])
+        self._worker.close()  # its replica is of another run: reloaded at the next fit
         self._pending, self._swap_at = None, None
         pending = state.get("pending_fit")
         if pending is not None:
             model = self._new_decomposer()
             model.load_state_dict(pending["decomposer"])
-            self._pending = Future()
-            self._pending.set_result((model, pending["info"], pending["seconds"]))
+            self._pending = (model, pending["info"], pending["seconds"])
             self._swap_at = int(pending["swap_at"])
 
 

@@ -31,8 +31,15 @@ class Inputs:
     ``a``/``e``, mask ``m``, scaled target ``q``."""
 
     def __init__(self, x: torch.Tensor, a: torch.Tensor, e: torch.Tensor, m: torch.Tensor,
-                 q: torch.Tensor) -> None:
+                 q: torch.Tensor, idx: np.ndarray | None = None) -> None:
         self.x, self.a, self.e, self.m, self.q = x, a, e, m, q
+        self.idx = idx  # the episodes' indices in the batch they were drawn from, if known
+
+    def select(self, rows: np.ndarray) -> "Inputs":
+        """The episodes at positions ``rows``."""
+        pick = torch.as_tensor(rows)
+        return Inputs(self.x[pick], self.a[pick], self.e[pick], self.m[pick], self.q[pick],
+                      None if self.idx is None else self.idx[rows])
 
     @property
     def n_episodes(self) -> int:
@@ -43,6 +50,17 @@ class Inputs:
         for start in range(0, self.n_episodes, size):
             sl = slice(start, start + size)
             yield Inputs(self.x[sl], self.a[sl], self.e[sl], self.m[sl], self.q[sl])
+
+
+def heldout_r2(val: Inputs | None, mse: float) -> float:
+    """R^2 of Q on the held-out episodes ``val`` for a mean squared return error ``mse`` (in
+    the units of ``val.q``): ``1 - mse / var(Q)``, the label-free readiness score (the
+    regression of L_trans, Sec. 2.3, against predicting the held-out mean). NaN without a
+    held-out split."""
+    if val is None or val.n_episodes < 2:
+        return float("nan")
+    var = float(val.q.var(unbiased=False))
+    return 1.0 - mse / var if var > 0 else float("nan")
 
 
 class DecomposerBase:
@@ -170,7 +188,8 @@ class DecomposerBase:
         q = (batch.episode_return[idx] - self._step_baseline() * steps) / self._q_scale()
         q = torch.as_tensor(q, dtype=torch.float32)
         return Inputs(torch.as_tensor(x, dtype=torch.float32), a, e,
-                       torch.as_tensor(mask, dtype=torch.float32), q)
+                      torch.as_tensor(mask, dtype=torch.float32), q,
+                      idx if isinstance(idx, np.ndarray) else None)
 
     def _map(self, batch: TrajectoryBatch, fn: Callable[[Inputs], torch.Tensor],
              chunk: int = INFERENCE_CHUNK) -> np.ndarray:

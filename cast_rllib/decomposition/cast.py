@@ -32,7 +32,7 @@ import numpy as np
 import torch
 
 from cast_rllib.decomposition.base import (INFERENCE_CHUNK, MIN_SPLIT_EPISODES, DecomposerBase,
-                                           Inputs)
+                                           Inputs, heldout_r2)
 from cast_rllib.decomposition.batch import TrajectoryBatch
 from cast_rllib.decomposition.config import LATENT_NETWORKS, CASTConfig
 from cast_rllib.decomposition.ivae import PhiInv
@@ -84,11 +84,13 @@ class CASTModel(DecomposerBase):
         info: dict[str, float] = {}
 
         info.update(self._fit_trans(batch, train_idx, val, trans_steps))
-        self._update_rt_statistics(batch, train_idx)
+        frozen_rt = FrozenRt(self._frozen_rt, batch.n_episodes, batch.horizon,
+                             self.config.n_agents)
+        self._update_rt_statistics(batch, train_idx, frozen_rt)
         if self.trains_inv and inv_steps > 0 and self.trans_updates == 0:
             raise ValueError("fit: Phi_trans has never been trained; the iVAE needs its output")
         if self.trains_inv and inv_steps > 0:
-            info.update(self._fit_inv(batch, train_idx, val, inv_steps))
+            info.update(self._fit_inv(batch, train_idx, val, inv_steps, frozen_rt))
         self.n_fits += 1
         info["mask_density"] = float(self.causal_mask(hard=True).astype(bool).mean())
         return info
@@ -151,10 +153,10 @@ class CASTModel(DecomposerBase):
             self.opt_trans, self._val_trans,
             lambda: copy.deepcopy(trans.state_dict()), trans.load_state_dict)
         self.trans_updates += steps
-        return {"loss_trans": loss, "val_loss_trans": best}
+        return {"loss_trans": loss, "val_loss_trans": best, "val_r2_trans": heldout_r2(val, best)}
 
     def _fit_inv(self, batch: TrajectoryBatch, train_idx: np.ndarray, val: Inputs | None,
-                 steps: int) -> dict[str, float]:
+                 steps: int, frozen_rt: "FrozenRt") -> dict[str, float]:
         """Phi_inv updates on L_ELBO (Eq. 5), keeping the best held-out state, then the
         latent conventions (:meth:`PhiInv.calibrate`) on a sample of the training episodes.
         In the first iVAE fit, ``inv_restarts`` inits are trained alike (the model's own first)
@@ -176,14 +178,14 @@ class CASTModel(DecomposerBase):
             head = self.phi_inv
             runs.append((*self._train_selected(
                 batch, train_idx, val, steps,
-                lambda inp: head.loss(inp, self._frozen_rt(inp), self.torch_gen), head.opt,
+                lambda inp: head.loss(inp, frozen_rt(inp), self.torch_gen), head.opt,
                 score, head.params_state, head.nets.load_state_dict), k, head))
             if k == 0:
                 rng_after_own = self._rng_state()
         self._set_rng_state(rng_after_own)
         loss, best, chosen, self.phi_inv = min(runs, key=lambda run: run[1])
         sample = self._inputs(batch, train_idx[: self.config.stats_episodes])
-        self.phi_inv.calibrate(sample, self._frozen_rt(sample))
+        self.phi_inv.calibrate(sample, frozen_rt(sample))
         self.inv_updates += steps
         info = {"loss_elbo": loss, "val_loss_elbo": best}
         if restarts > 1:
@@ -270,15 +272,35 @@ class CASTModel(DecomposerBase):
         with torch.no_grad():
             return torch.cat([self._rt(part) for part in inp.chunks(INFERENCE_CHUNK)])
 
-    def _update_rt_statistics(self, batch: TrajectoryBatch, idx: np.ndarray) -> None:
+    def _update_rt_statistics(self, batch: TrajectoryBatch, idx: np.ndarray,
+                              frozen_rt: "FrozenRt") -> None:
         """Per-agent mean of r_tilde (``align_agents``) and Phi_inv's normaliser, on a sample
         of the fit's training episodes."""
         if self.trans_updates == 0:
             return
         inp = self._inputs(batch, idx[: self.config.stats_episodes])
-        real = self._frozen_rt(inp)[inp.m.bool()].numpy()  # [M, N]
+        real = frozen_rt(inp)[inp.m.bool()].numpy()  # [M, N]
         self.rt_mean = real.mean(axis=0).astype(np.float64)
         self.phi_inv.normaliser.fit(real, self.inv_updates)
+
+
+class FrozenRt:
+    """Phi_trans's output ``[B, T, N]`` on the episodes of one fit's batch, computed once per
+    episode and kept: Phi_trans is frozen from the end of its updates to the end of the fit
+    (statistics, iVAE updates and restarts, calibration), so an episode drawn again reads the
+    same values. ``rt_fn`` maps :class:`Inputs` carrying their episode indices to them."""
+
+    def __init__(self, rt_fn, n_episodes: int, horizon: int, n_agents: int) -> None:
+        self.rt_fn = rt_fn
+        self.values = torch.zeros(n_episodes, horizon, n_agents)
+        self.known = np.zeros(n_episodes, dtype=bool)
+
+    def __call__(self, inp: Inputs) -> torch.Tensor:
+        new = np.flatnonzero(~self.known[inp.idx])
+        if new.size:
+            self.values[torch.as_tensor(inp.idx[new])] = self.rt_fn(inp.select(new))
+            self.known[inp.idx[new]] = True
+        return self.values[torch.as_tensor(inp.idx)]
 
 
 class CASTLinear(CASTModel):

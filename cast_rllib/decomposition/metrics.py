@@ -69,3 +69,24 @@ def return_r2(rewards: np.ndarray, episode_return: np.ndarray, mask: np.ndarray 
         return _pearson(total, q) ** 2
     ss_tot = ((q - q.mean()) ** 2).sum()
     return float(1 - ((q - total) ** 2).sum() / ss_tot) if ss_tot > 0 else float("nan")
+
+
+def catch_attribution(pred: np.ndarray, catches: np.ndarray,
+                      mask: np.ndarray | None = None) -> float:
+    """Credit for a catch: over the real steps at which some agent catches (``catches [B, T,
+    N] > 0``), the fraction at which every agent holding the team's largest ``pred`` is a
+    catching one (a tie with a non-catcher, as in equal episodic rewards, fails). Chance is
+    about the share of catching agents (~1/N); the true individual reward of Predator-Prey
+    scores ~1. NaN without any catch step."""
+    pred, catches = np.asarray(pred), np.asarray(catches)
+    if pred.shape != catches.shape:
+        raise ValueError(f"catch_attribution: pred shape {pred.shape} != catches shape "
+                         f"{catches.shape}")
+    steps = (catches > 0).any(axis=-1)
+    if mask is not None:
+        steps &= np.asarray(mask, dtype=bool)
+    if not steps.any():
+        return float("nan")
+    values, catching = pred[steps], catches[steps] > 0
+    top = values == values.max(axis=-1, keepdims=True)
+    return float((~(top & ~catching).any(axis=-1)).mean())

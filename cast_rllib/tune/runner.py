@@ -6,6 +6,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from cast_rllib.ray_session import ensure_ray
 from cast_rllib.tracking import MLflowTrialLogger, TrackingStore, git_commit
 from cast_rllib.tune.schema import SweepConfig
 
@@ -20,12 +21,11 @@ def run_sweep(sweep: SweepConfig, *, storage_path: str | Path = "cast_runs",
               workdir: str | Path = ".", verbose: int = 1) -> dict[str, Any]:
     """Run (or with ``resume=True`` finish) ``sweep``; returns a summary of the trials."""
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # the classic, trimmable progress table
-    import ray
     from ray import tune
     from ray.tune import CLIReporter
 
     from cast_rllib.envs import register
-    from cast_rllib.tune.trainable import CASTTrainable
+    from cast_rllib.tune.trainable import CASTTrainable, trial_resources
 
     store = TrackingStore.resolve(mlflow_uri, workdir)
     storage = Path(storage_path).resolve()
@@ -35,13 +35,9 @@ def run_sweep(sweep: SweepConfig, *, storage_path: str | Path = "cast_runs",
     if not resume and experiment_dir.exists():
         raise ValueError(f"{experiment_dir} exists: pass --resume to finish that sweep, or "
                          "change the sweep name / storage path")
-    if not ray.is_initialized():
-        if address:
-            ray.init(address=address)
-        else:
-            ray.init(include_dashboard=False)
+    ensure_ray(address)
     register()
-    trainable = tune.with_resources(CASTTrainable, {"cpu": sweep.cpus_per_trial})
+    trainable = tune.with_resources(CASTTrainable, trial_resources(sweep.cpus_per_trial))
     if resume:
         tuner = tune.Tuner.restore(str(experiment_dir), trainable=trainable,
                                    resume_unfinished=True, resume_errored=True)

@@ -9,12 +9,15 @@ runs) and, for learned decomposers, the causal mask as the ``artifacts/causal_ma
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import ray
 from ray import tune
+from ray.tune.execution.placement_groups import PlacementGroupFactory
 
 from cast_rllib.algorithms.registry import build_config
+from cast_rllib.connectors.background_fit import fit_worker_bundle
 from cast_rllib.training import flat_result
 
 
@@ -24,6 +27,19 @@ def build_trial_config(config: dict[str, Any]):
                         trial["seed"], env_config=settings.get("env_config"),
                         ppo=settings.get("ppo"), redistribution=settings.get("redistribution"),
                         baselines=settings.get("baselines"), **settings.get("rllib", {}))
+
+
+def trial_resources(cpus_per_trial: float) -> Callable[[dict[str, Any]], PlacementGroupFactory]:
+    """Per trial: ``cpus_per_trial`` for the trainable, plus a bundle for the background
+    reward-model fit of a learned method (``fit_worker_bundle``), so that Ray schedules and
+    counts it (a CAST trial takes both CPUs of a 2-CPU machine)."""
+
+    def resources(config: dict[str, Any]) -> PlacementGroupFactory:
+        trial, settings = config["trial"], config.get("settings", {})
+        bundles = [{"CPU": float(cpus_per_trial)}]
+        fit = fit_worker_bundle(trial["method"], settings.get("redistribution"))
+        return PlacementGroupFactory(bundles + ([fit] if fit else []))
+    return resources
 
 
 class CASTTrainable(tune.Trainable):
