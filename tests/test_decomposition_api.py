@@ -11,7 +11,8 @@ import pytest
 
 from cast_rllib.decomposition import (CASTConfig, CASTLinear, CASTModel, CATeam,
                                       RewardDecomposer, TrajectoryBatch)
-from cast_rllib.decomposition.metrics import causal_mask_auroc, return_r2, spearman
+from cast_rllib.decomposition.metrics import (catch_attribution, causal_mask_auroc, return_r2,
+                                              spearman)
 from cast_rllib.decomposition.synthetic import (collect_env_episodes, predator_prey_truth_mask,
                                                 synthetic_batch)
 
@@ -510,3 +511,18 @@ def test_heldout_r2_of_q_tells_an_explained_return_from_noise() -> None:
                                      val_fraction=0.25))
         scores.append(model.fit(data, trans_steps=200, inv_steps=0)["val_r2_trans"])
     assert scores[0] > 0.7 and scores[1] < 0.2, scores
+
+
+def test_catch_attribution_credits_the_catching_predator() -> None:
+    catches = np.zeros((2, 3, 3))
+    catches[0, 1, 2] = 1  # predator 2 catches at step 1 of episode 0
+    catches[1, 0, [0, 1]] = 1  # predators 0 and 1 both catch at step 0 of episode 1
+    own = catches * 10.0 - 0.1  # the true individual reward's shape: the catcher gets +10
+    assert catch_attribution(own, catches) == 1.0
+    assert catch_attribution(np.zeros_like(own), catches) == 0.0  # a tie with non-catchers
+    wrong = own.copy()
+    wrong[0, 1] = [5.0, 0.0, 1.0]  # a non-catcher holds the largest reward at one of 2 steps
+    assert catch_attribution(wrong, catches) == 0.5
+    mask = np.array([[True, False, True], [True, True, True]])  # step 1 of episode 0 padded
+    assert catch_attribution(wrong, catches, mask) == 1.0
+    assert np.isnan(catch_attribution(own, np.zeros_like(catches)))
