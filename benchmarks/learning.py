@@ -29,10 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
-from cast_rllib.report.data import RETURN, SPEARMAN, load_runs
+from cast_rllib.report.data import RETURN, SPEARMAN, load_runs, select_runs
 from cast_rllib.tune import parse_sweep, run_sweep
 
 METHODS = ["cast", "cast_l", "ca_t", "gt", "episodic"]
+# the oracle rows: PPO on rewards from the env's ground truth (ablations, never a reward model)
+ORACLES = ["gt_team", "gt_trans", "gt_rank"]
 ATTRIBUTION = "decomposition/catch_attribution"
 
 
@@ -42,8 +44,7 @@ def _fmt(values: list[float]) -> str:
 
 
 def tabulate(name: str, workdir: Path, methods: list[str], variants: list[str]) -> None:
-    runs = [r for r in load_runs(name, workdir=workdir, keys=(RETURN, SPEARMAN, ATTRIBUTION))
-            if r.status == "FINISHED"]
+    runs = select_runs(load_runs(name, workdir=workdir, keys=(RETURN, SPEARMAN, ATTRIBUTION))).runs
     print(f"\n{name}: seeds {sorted({r.seed for r in runs})}\n")
     print("| variant | method | final eval return | live Spearman (last 50) "
           "| catch attribution (last 50) | gap closed | runs |\n|---|---|---|---|---|---|---|")
@@ -62,7 +63,7 @@ def tabulate(name: str, workdir: Path, methods: list[str], variants: list[str]) 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--methods", nargs="+", default=METHODS)
+    ap.add_argument("--methods", nargs="+", default=METHODS + ORACLES)
     ap.add_argument("--variants", nargs="+", default=["nonlinear", "linear"])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--iterations", type=int, default=250)

@@ -23,10 +23,13 @@ paid once per trial), then ``--iterations`` timed ones (a multiple of ``fit_ever
 cast row pays for its fits); the anchor runs fewer above N=3 (``--anchor-iterations``, after
 one warm-up). Besides env steps/s, each row prints where an iteration's time goes (RLlib's
 timers: sampling, learner update, and inside the update the learner connector pipeline; the
-rest of the update is the minibatch loop).
+rest of the update is the minibatch loop). Every row runs ``--repeats`` times, the row order
+reversed every other round (ABBA), so that a drift of the machine's speed during the run
+(~10-25 % between minutes on the 2-core VM) falls on every row alike; the figures pool the
+rounds (env steps over wall seconds).
 
     python benchmarks/training_throughput.py [--n 3 6 15] [--iterations 20] [--warmup 14]
-        [--rows "mpe2 raw" anchor "gt stock" gt cast "cast, fit 2 threads"] [--cast JSON]
+        [--repeats 2] [--rows "mpe2 raw" anchor "gt stock" gt cast "cast, fit 2 threads"] [--cast JSON]
 """
 
 from __future__ import annotations
@@ -135,8 +138,9 @@ ROWS = {
 
 
 def measure(config: PPOConfig, iterations: int, warmup: int) -> dict[str, float]:
-    """Env steps/s over ``iterations`` after ``warmup`` untimed ones, and the mean seconds
-    per timed iteration spent sampling, in the learner update and in its connector."""
+    """Env steps and wall seconds of ``iterations`` timed ones after ``warmup`` untimed ones,
+    and the seconds (summed over them) spent sampling, in the learner update and in its
+    connector."""
     threads = torch.get_num_threads()
     algo = config.build_algo()
     try:
@@ -153,9 +157,8 @@ def measure(config: PPOConfig, iterations: int, warmup: int) -> dict[str, float]
             parts += [timers["env_runner_sampling_timer"], timers["learner_update_timer"],
                       connector]
         seconds = time.perf_counter() - start
-        return {"rate": steps / seconds, "iter": seconds / iterations,
-                "sample": parts[0] / iterations, "learn": parts[1] / iterations,
-                "connector": parts[2] / iterations}
+        return {"steps": steps, "seconds": seconds, "iterations": iterations,
+                "sample": parts[0], "learn": parts[1], "connector": parts[2]}
     finally:
         algo.stop()  # also ends the fit worker: no pending fit runs on into the next row
         torch.set_num_threads(threads)  # the next row starts from the process default
@@ -173,32 +176,45 @@ def main() -> None:
                     help="JSON of RedistributionConfig overrides for the cast rows")
     ap.add_argument("--anchor-iterations", type=int, default=3,
                     help="timed iterations of the (slow) mpe2 anchor above N=3")
+    ap.add_argument("--repeats", type=int, default=2,
+                    help="rounds of every row, in ABBA order (row order reversed every other "
+                    "round); figures pool the rounds")
     ap.add_argument("--rows", nargs="+", default=["mpe2 raw", *ROWS],
                     help="rows to run (names as in the table)")
     args = ap.parse_args()
-    print(f"{args.iterations} timed iterations of 2000 env steps after {args.warmup} warm-up "
-          "ones; seconds are per timed iteration\n")
+    print(f"{args.repeats} x {args.iterations} timed iterations of 2000 env steps, each "
+          f"round after {args.warmup} warm-up ones; seconds are per timed iteration\n")
     print("| N | row | env steps/s | x mpe2 raw | x gt | iteration s | sample s | learner s "
           "| of which connector s |\n|---|---|---|---|---|---|---|---|---|")
+    names = [name for name in ROWS if name in args.rows]
     for n in args.n:
+        totals = {name: dict.fromkeys(("steps", "seconds", "iterations", "sample", "learn",
+                                       "connector"), 0.0) for name in names}
+        raw = []
+        for rep in range(args.repeats):  # ABBA: a drift of the machine's speed cancels
+            if "mpe2 raw" in args.rows:
+                raw.append(mpe2_raw(n))
+            for name in names if rep % 2 == 0 else names[::-1]:
+                iterations, warmup = args.iterations, args.warmup
+                if name == "anchor" and n > 3:
+                    iterations, warmup = args.anchor_iterations, 1
+                m = measure(ROWS[name](n, json.loads(args.cast)), iterations, warmup)
+                for key, value in m.items():
+                    totals[name][key] += value
         speeds: dict[str, float] = {}
-        if "mpe2 raw" in args.rows:
-            speeds["mpe2 raw"] = mpe2_raw(n)
+        if raw:
+            speeds["mpe2 raw"] = float(np.mean(raw))
             print(f"| {n} | mpe2 raw | {speeds['mpe2 raw']:,.0f} | 1.00 | | | | | |", flush=True)
-        for name, make in ROWS.items():
-            if name not in args.rows:
-                continue
-            iterations, warmup = args.iterations, args.warmup
-            if name == "anchor" and n > 3:
-                iterations, warmup = args.anchor_iterations, 1
-            m = measure(make(n, json.loads(args.cast)), iterations, warmup)
-            speeds[name] = m["rate"]
-            ratios = [f"{m['rate'] / speeds[ref]:.2f}" if ref in speeds else ""
+        for name in names:
+            t = totals[name]
+            speeds[name] = t["steps"] / t["seconds"]
+            ratios = [f"{speeds[name] / speeds[ref]:.2f}" if ref in speeds else ""
                       for ref in ("mpe2 raw", "gt")]
-            print(f"| {n} | {name} | {m['rate']:,.0f} | {ratios[0]} | {ratios[1]} | "
-                  f"{m['iter']:.3f} | {m['sample']:.3f} | {m['learn']:.3f} | "
-                  f"{m['connector']:.3f} |", flush=True)
-
+            per = {key: t[key] / t["iterations"] for key in ("seconds", "sample", "learn",
+                                                              "connector")}
+            print(f"| {n} | {name} | {speeds[name]:,.0f} | {ratios[0]} | {ratios[1]} | "
+                  f"{per['seconds']:.3f} | {per['sample']:.3f} | {per['learn']:.3f} | "
+                  f"{per['connector']:.3f} |", flush=True)
 
 if __name__ == "__main__":
     main()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -46,6 +47,19 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _json_object(text: str | None, flag: str) -> dict | None:
+    """``--override`` JSON: an object, or a clear error naming the flag."""
+    if not text:
+        return None
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{flag}: not valid JSON ({err})") from None
+    if not isinstance(value, dict):
+        raise ValueError(f"{flag} must be a JSON object of sweep keys, got {text!r}")
+    return value
+
+
 def _train(args: argparse.Namespace) -> int:
     from cast_rllib.training import TrainArgs, train
 
@@ -59,8 +73,7 @@ def _train(args: argparse.Namespace) -> int:
 def _sweep(args: argparse.Namespace) -> int:
     from cast_rllib.tune import load_sweep, run_sweep
 
-    overrides = json.loads(args.override) if args.override else None
-    sweep = load_sweep(args.config, overrides)
+    sweep = load_sweep(args.config, _json_object(args.override, "--override"))
     summary = run_sweep(sweep, storage_path=args.storage, mlflow_uri=args.mlflow_uri,
                         address=args.address, resume=args.resume)
     print(json.dumps(summary))
@@ -72,7 +85,7 @@ def _submit(args: argparse.Namespace) -> int:
 
     result = submit_sweep(SubmitArgs(
         config=args.config, address=args.address, mlflow_uri=args.mlflow_uri,
-        storage=args.storage, override=json.loads(args.override) if args.override else None,
+        storage=args.storage, override=_json_object(args.override, "--override"),
         resume=args.resume, wait=not args.no_wait))
     print(json.dumps(result))
     return 0 if result["status"] in ("SUCCEEDED", "PENDING", "RUNNING") else 1
@@ -152,5 +165,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
+HASH_SEED = "0"  # decision "hash-seed"
+
+
+def entry() -> int:
+    """The ``cast-rllib`` console script: :func:`main` under a fixed ``PYTHONHASHSEED``.
+
+    RLlib batches the agents of an env in the iteration order of a set of agent ids, which
+    depends on the process's string-hash seed; so the same seed gives the same run only under
+    the same hash seed. Without one in the environment, the command re-executes itself with
+    ``PYTHONHASHSEED=0`` (a local Ray it starts passes it on to its workers)."""
+    if "PYTHONHASHSEED" not in os.environ:
+        env = {**os.environ, "PYTHONHASHSEED": HASH_SEED}
+        os.execve(sys.executable, [sys.executable, "-m", "cast_rllib.cli", *sys.argv[1:]], env)
+    return main()
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(entry())

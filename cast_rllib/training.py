@@ -10,11 +10,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-from cast_rllib.algorithms.registry import build_config
+from cast_rllib.algorithms.registry import build_config, experiment_methods
 
 PROGRESS_KEYS = ("eval/episode_return_mean", "decomposition/spearman_individual",
                  "perf/env_steps_per_second")
 STATE_FILE = "cast_train_state.json"
+RUN_IDENTITY = ("n_predators", "variant", "method", "sign", "seed")
 
 
 @dataclass
@@ -29,6 +30,33 @@ class TrainArgs:
     checkpoint_every: int = 10
     resume: bool = False
     output: str = "text"  # "text" | "json"
+
+    def __post_init__(self) -> None:
+        """Refuse impossible flags here, before Ray starts or an iteration is spent."""
+        from cast_rllib.envs import PredatorPreyConfig
+
+        if self.method not in experiment_methods():
+            raise ValueError(f"--method must be one of {experiment_methods()}, got "
+                             f"{self.method!r}")
+        for name in ("iterations", "checkpoint_every"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be a positive integer, "
+                                 f"got {value!r}")
+        PredatorPreyConfig.from_mapping({"n_predators": self.n_predators,
+                                         "variant": self.variant})
+        if self.sign not in (1, -1):
+            raise ValueError(f"--sign must be +1 or -1, got {self.sign!r}")
+        if self.checkpoint_dir is not None and Path(self.checkpoint_dir).exists() \
+                and not Path(self.checkpoint_dir).is_dir():
+            raise ValueError(f"--checkpoint-dir {self.checkpoint_dir!r} is a file, not a "
+                             "folder")
+        if self.resume and self.checkpoint_dir is None:
+            raise ValueError("--resume needs --checkpoint-dir (the run to continue)")
+
+    def run_identity(self) -> dict[str, Any]:
+        """The flags that define what a run trains (a resume must not change them)."""
+        return {k: getattr(self, k) for k in RUN_IDENTITY}
 
 
 def flat_result(result: dict[str, Any]) -> dict[str, Any]:
@@ -53,11 +81,13 @@ def train(args: TrainArgs, stdout: TextIO | None = None, stderr: TextIO | None =
         if state_path is None or not state_path.exists():
             raise ValueError(f"--resume: no checkpoint found in {args.checkpoint_dir!r}")
         saved = json.loads(state_path.read_text())
-        same_run = (saved["args"]["method"] == args.method
-                    and saved["args"]["n_predators"] == args.n_predators)
-        if not same_run:
-            raise ValueError(f"--resume: checkpoint in {ckpt_dir} is for {saved['args']}, "
-                             "not these flags")
+        changed = {k: (saved["args"].get(k), v) for k, v in args.run_identity().items()
+                   if saved["args"].get(k) != v}
+        if changed:
+            diff = ", ".join(f"--{k.replace('_', '-')} {new!r} (checkpoint: {old!r})"
+                             for k, (old, new) in changed.items())
+            raise ValueError(f"--resume: the checkpoint in {ckpt_dir} trained another run; "
+                             f"these flags differ: {diff}")
         build_config(args.n_predators, args.variant, args.method, args.sign, args.seed)
         algo = Algorithm.from_checkpoint(str(ckpt_dir / "checkpoint"))
         print(f"resumed from {ckpt_dir} at iteration {algo.iteration}", file=stderr)

@@ -48,10 +48,11 @@ head_start_ray_commands:
   - >-
     ~/venv/bin/ray start --head --port=6379 --dashboard-host=127.0.0.1
     --autoscaling-config=~/ray_bootstrap_config.yaml --disable-usage-stats
-  # MLflow for the cluster, on the head: sqlite + artifacts under ~/mlflow (port 5000,
-  # reach it through `ray dashboard` / an SSH tunnel; never open it to the internet).
+  # MLflow for the cluster, on the head: sqlite + artifacts under ~/mlflow, on loopback only
+  # (port 5000): Tune's MLflow callback runs in the sweep's driver on the head, no worker
+  # writes to it; reach it from your machine through an SSH tunnel (cluster/README.md).
   - >-
-    nohup ~/venv/bin/mlflow server --host 0.0.0.0 --port 5000
+    nohup ~/venv/bin/mlflow server --host 127.0.0.1 --port 5000
     --backend-store-uri sqlite:////home/ubuntu/mlflow/mlflow.db
     --artifacts-destination /home/ubuntu/mlflow/artifacts > ~/mlflow.log 2>&1 &
 

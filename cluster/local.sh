@@ -8,7 +8,11 @@
 #
 # Each node is its own `ray start --block` process (own CPU count, own temp dir, own ports),
 # started in its own session so that stopping it by its process-group id stops its raylet and
-# workers too. Nothing binds outside 127.0.0.1. Settings (environment variables):
+# workers too. Every node gets --node-ip-address 127.0.0.1 and the MLflow server and Ray's
+# dashboard bind 127.0.0.1, but Ray 2.61 binds its GCS, raylet, worker and agent servers to
+# all interfaces whatever the node address: the cluster's auth token (RAY_AUTH_MODE=token)
+# is what refuses other hosts (cluster/README.md "What listens"). Settings (environment
+# variables):
 #   CAST_CLUSTER_DIR  state folder: pids, logs, MLflow store, auth token  (/tmp/cast_cluster)
 #                     (Ray's node temp dirs: /tmp/castray-<hash of this path>/)
 #   WORKERS           worker nodes                                        (1)

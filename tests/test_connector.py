@@ -114,6 +114,39 @@ def test_gt_rewrites_equal_env_individual_rewards() -> None:
         algo.stop()
 
 
+def _agent_rewards(episodes) -> dict[str, np.ndarray]:
+    return {aid: np.concatenate([ep.agent_episodes[aid].get_rewards() for ep in episodes])
+            for aid in episodes[0].agent_ids}
+
+
+def test_gt_rank_is_a_frozen_per_agent_monotone_map_of_r() -> None:
+    first, module = _episodes(20, seed=0)
+    later, _ = _episodes(20, seed=1)
+    truth = {ep_set: episodes_to_arrays(eps) for ep_set, eps in (("first", first),
+                                                                   ("later", later))}
+    piece = RewardRedistribution(config={"method": "gt_rank"})
+    piece(rl_module=module, batch={}, episodes=first)
+    twin = RewardRedistribution(config={"method": "gt_rank"})
+    twin.set_state(copy.deepcopy(piece.get_state()))
+    replay = copy.deepcopy(later)
+    piece(rl_module=module, batch={}, episodes=later)
+    twin(rl_module=module, batch={}, episodes=replay)  # restored: the same frozen map
+    for name, episodes in (("first", first), ("later", later)):
+        arrays, got = truth[name], _agent_rewards(episodes)
+        mask = arrays.batch.mask
+        for j, aid in enumerate(arrays.agent_ids):
+            r = arrays.infos["individual_reward"][..., j][mask]
+            mapped = got[aid]
+            assert mapped.shape == r.shape
+            order = np.argsort(r, kind="stable")  # monotone non-decreasing in r, per agent
+            assert (np.diff(mapped[order]) >= -1e-9).all()
+            assert np.ptp(mapped) > 1.0  # not the identity: a rank-Gauss scale
+            if name == "first":  # fitted on this batch: close to N(0, 1)
+                assert abs(mapped.mean()) < 0.2 and 0.7 < mapped.std() < 1.3
+    for a, b in zip(_agent_rewards(later).values(), _agent_rewards(replay).values()):
+        np.testing.assert_array_equal(a, b)
+
+
 def _episodes(n: int = 6, seed: int = 0):
     from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
 
@@ -247,6 +280,24 @@ def test_async_fit_swaps_in_at_fixed_iterations() -> None:
     assert piece.n_fits == 2 and piece.decomposer is not model
     assert piece.decomposer.trans_updates == 6  # the worker's copy carries on the updates
     assert piece._swap_at == 7
+    piece.close()
+
+
+def test_warmup_fit_waits_for_its_episodes_and_makes_its_own_updates() -> None:
+    episodes, module = _episodes(10)
+    piece = RewardRedistribution(config={**ASYNC, "warmup_episodes": 20,
+                                         "warmup_trans_steps": 7, "warmup_inv_steps": 4})
+    env_rewards = _rewards(episodes)
+    for rewards in _run_calls(piece, module, episodes, 3):  # first fit starts at call 2
+        np.testing.assert_array_equal(rewards, env_rewards)  # PPO keeps Q meanwhile
+    assert piece._swap_at == 4 and piece.n_fits == 0
+    _run_calls(piece, module, episodes, 1)
+    model = piece.decomposer
+    assert piece.n_fits == 1 and (model.trans_updates, model.inv_updates) == (7, 4)
+    assert model.q_stats.count == 20  # fitted on the 20 warm-up episodes
+    _run_calls(piece, module, episodes, 2)
+    model = piece.decomposer
+    assert piece.n_fits == 2 and (model.trans_updates, model.inv_updates) == (10, 7)
     piece.close()
 
 

@@ -72,6 +72,52 @@ def test_state_round_trip_and_continued_training(rt_normalisation: str) -> None:
         _model(seed=1, rt_normalisation=other).load_state_dict(state)
 
 
+def _assert_same_state(x, y) -> None:
+    import torch
+
+    if isinstance(x, dict):
+        assert x.keys() == y.keys()
+        for key in x:
+            _assert_same_state(x[key], y[key])
+    elif isinstance(x, (list, tuple)):
+        assert len(x) == len(y)
+        for u, v in zip(x, y):
+            _assert_same_state(u, v)
+    elif isinstance(x, torch.Tensor):
+        assert torch.equal(x, y)
+    elif isinstance(x, np.ndarray):
+        np.testing.assert_array_equal(x, y)
+    else:
+        assert x == y
+
+
+@pytest.mark.parametrize("broken", ["missing", "shape"])
+def test_a_state_that_does_not_fit_leaves_the_model_as_it_was(broken: str) -> None:
+    batch, _ = _small()
+    source, target = _model(seed=1), _model(seed=2)
+    source.fit(batch, trans_steps=5, inv_steps=5)
+    target.fit(_small(seed=3)[0], trans_steps=3, inv_steps=3)
+    before = target.state_dict()
+    state = source.state_dict()
+    if broken == "missing":
+        del state["phi_inv"]  # read after the statistics and Phi_trans would be loaded
+    else:
+        weight = next(k for k in state["phi_inv"]["nets"] if k.endswith("weight"))
+        state["phi_inv"]["nets"][weight] = state["phi_inv"]["nets"][weight][:, :1]
+    with pytest.raises(ValueError, match="load_state_dict"):
+        target.load_state_dict(state)
+    _assert_same_state(target.state_dict(), before)
+
+
+def test_fit_refuses_an_untrained_phi_trans_before_touching_the_model() -> None:
+    batch, _ = _small()
+    model = _model()
+    before = model.state_dict()
+    with pytest.raises(ValueError, match="never been trained"):
+        model.fit(batch, trans_steps=0, inv_steps=5)
+    _assert_same_state(model.state_dict(), before)
+
+
 def test_masked_steps_are_zero_in_every_output() -> None:
     batch, _ = _small(variable_length=True)
     assert not batch.mask.all()
@@ -197,12 +243,29 @@ def test_without_align_agents_the_latent_means_stay_unstandardised() -> None:
                                        ({"orient_reference": "team"}, "orient_reference"),
                                        ({"inv_restarts": 0}, "inv_restarts"),
                                        ({"inv_restarts": 2, "val_fraction": 0.0},
-                                        "inv_restarts")])
+                                        "inv_restarts"),
+                                       ({"mask_threshold": 2}, "mask_threshold"),
+                                       ({"sparsity_lambda": -5}, "sparsity_lambda"),
+                                       ({"min_logvar": 3.0, "max_logvar": 1.0}, "min_logvar"),
+                                       ({"lr_trans": float("inf")}, "lr_trans"),
+                                       ({"lr_inv": "1e-3"}, "lr_inv"),
+                                       ({"trans_hidden": "256"}, "trans_hidden"),
+                                       ({"prior_hidden": [64, 0]}, "prior_hidden"),
+                                       ({"use_next_obs": "yes"}, "use_next_obs"),
+                                       ({"stats_agent_episodes": 0}, "stats_agent_episodes")])
 def test_bad_config_raises(kw, match) -> None:
     with pytest.raises(ValueError, match=match):
         CASTConfig(**{"obs_dim": 5, "n_actions": 5, "n_agents": 3, **kw})
     with pytest.raises(ValueError, match="unknown CASTConfig key"):
         CASTConfig.from_dict({"obs_dim": 5, "n_actions": 5, "n_agents": 3, "lr": 1.0})
+
+
+def test_config_takes_layer_lists_and_sizes_statistics_per_agent() -> None:
+    c = CASTConfig.from_dict({"obs_dim": 5, "n_actions": 5, "n_agents": 3,
+                              "trans_hidden": [32, 16]})
+    assert c.trans_hidden == (32, 16)
+    assert c.stats_episodes == 4096  # 12,288 agent-episodes at N=3
+    assert CASTConfig(obs_dim=5, n_actions=5, n_agents=15).stats_episodes == 819
 
 
 def test_rank_gauss_spreads_a_heavy_tailed_bulk_and_keeps_order() -> None:

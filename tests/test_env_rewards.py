@@ -194,10 +194,21 @@ def test_bad_config_raises(kwargs, match) -> None:
 def test_bad_actions_and_prey_outputs_raise() -> None:
     env = PredatorPreyEnv(n_predators=3, seed=0)
     env.reset()
-    with pytest.raises(ValueError, match="missing action for agent 'predator_2'"):
+    with pytest.raises(ValueError, match=r"missing \['predator_2'\]"):
         env.step({"predator_0": 0, "predator_1": 0})
+    with pytest.raises(ValueError, match=r"unknown \['prey_0'\]"):
+        env.step({"predator_0": 0, "predator_1": 0, "predator_2": 0, "prey_0": 1})
     with pytest.raises(ValueError, match="0..4"):
         env.step({"predator_0": 0, "predator_1": 0, "predator_2": 7})
+    for wrong in (1.0, True, np.array(3.0), "1", None):
+        with pytest.raises(ValueError, match="not bools or floats"):
+            env.step({"predator_0": 0, "predator_1": 0, "predator_2": wrong})
+    for fine in (np.int64(1), np.array(3), np.uint8(4)):  # RLlib's integer types step
+        env.step({"predator_0": 0, "predator_1": 0, "predator_2": fine})
+    for options, match in (("x", "only key is 'state'"), ({"seed": 1}, "only key is 'state'"),
+                           ({"state": None}, r"options\['state'\] must be a dict")):
+        with pytest.raises(ValueError, match=match):
+            env.reset(options=options)
     bad = PredatorPreyEnv(n_predators=3, prey_policy=lambda obs: [9])
     bad.reset(seed=0)
     with pytest.raises(ValueError, match="prey_policy"):

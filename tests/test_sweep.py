@@ -74,8 +74,8 @@ def test_report_writes_every_file(smoke_store, tmp_path) -> None:
     csv_rows = (tmp_path / "report" / "spearman.csv").read_text().strip().splitlines()
     assert [r.split(",")[0] for r in csv_rows] == ["method", "cast", "episodic"]
     assert "—" in (tmp_path / "report" / "spearman.md").read_text()  # N=6/15: marked gaps
-    assert "Runs: 4 (FINISHED: 4)" in (tmp_path / "report" / "summary.md").read_text()
-    assert out["runs"] == 4
+    assert "Runs: 4 finished runs used;" in (tmp_path / "report" / "summary.md").read_text()
+    assert out["runs"] == out["runs_used"] == 4 and out["duplicates"] == 0
     client, runs = _runs(workdir, "smoke")
     assert len(runs) == 4  # the report's own run is not a trial run
     exp = client.get_experiment_by_name("smoke")
@@ -145,12 +145,35 @@ def _write(tmp_path: Path, text: str) -> Path:
     ("[1, 2]\n", "top level must be a mapping"),
     ("name: x\ngrid: {method: [qmix]}\nbaselines: {qmix: {eps: 1}}\n", "baselines.qmix setting"),
     ("name: x\ngrid: {method: [qmix]}\nbaselines: {vdn: {}}\n", "'vdn' is not one of"),
+    ("name: x\ngrid: {method: [cast]}\nredistribution: {decomposer: {batchsize: 8}}\n",
+     r"trial \(method=cast.*unknown CASTConfig key\(s\) \['batchsize'\]"),
+    ("name: x\ngrid: {method: [stas]}\nredistribution: {decomposer: {heads: 2}}\n",
+     r"trial \(method=stas.*unknown STASConfig key"),
+    ("name: x\ngrid: {method: [cast]}\nredistribution: {decomposer: {mask_threshold: 2}}\n",
+     "mask_threshold must lie in"),
+    ("name: x\ngrid: {method: [cast]}\nppo: {lr: fast}\n", "setting 'lr' must be a number"),
+    ("name: x\ngrid: {method: [cast]}\nredistribution: {fit_every: '10'}\n",
+     "'fit_every' must be an integer"),
+    ("name: x\ngrid: {method: [cast]}\nenv_config: {n_predators: 6, variant: linear}\n",
+     r"env_config sets \['n_predators', 'variant'\], which the grid axes"),
+    ("name: x\ngrid: {method: [cast]}\nenv_config: {reward_mode: individual}\n",
+     r"env_config sets \['reward_mode'\]"),
+    ("name: x\ngrid: {method: [cast]}\nrllib: {not_an_attribute: 1}\n",
+     r"unknown AlgorithmConfig override\(s\) \['not_an_attribute'\]"),
 ])
 def test_schema_errors_name_key_and_file(tmp_path, text, match) -> None:
     path = _write(tmp_path, text)
     with pytest.raises(SweepConfigError, match=match) as err:
         load_sweep(path)
     assert str(path) in str(err.value)
+
+
+def test_unschedulable_trials_are_refused_before_ray_starts(tmp_path) -> None:
+    sweep = load_sweep(SMOKE, {**TINY, "cpus_per_trial": 100})
+    with pytest.raises(ValueError, match=r"a cast trial needs cpus_per_trial=100 \+ 1 for its "
+                                         r"background fit .* = 101 CPUs"):
+        run_sweep(sweep, storage_path=tmp_path / "runs", workdir=tmp_path, verbose=0)
+    assert not (tmp_path / "runs").exists()
 
 
 def test_shipped_configs_parse() -> None:
@@ -165,3 +188,68 @@ def test_baselines_collapse_the_sign_axis() -> None:
     sweep = parse_sweep({"name": "x", "grid": {"method": ["qmix", "cast"], "sign": [1, -1]}})
     assert [(t["method"], t["sign"]) for t in sweep.trials()] == [
         ("qmix", 1), ("cast", 1), ("cast", -1)]
+
+
+def test_report_reads_finished_runs_once_each_and_says_what_it_left_out() -> None:
+    from cast_rllib.report.data import RunData, select_runs
+
+    def run(run_id, seed, status="FINISHED", start=0):
+        return RunData(run_id=run_id, method="cast", n_predators=3, variant="nonlinear",
+                       seed=seed, sign=1, status=status, start_time=start)
+
+    selection = select_runs([run("a", 0, start=1), run("b", 0, start=5), run("c", 0, start=3),
+                             run("d", 1), run("e", 2, "RUNNING"), run("f", 2, "FAILED")])
+    assert sorted(r.run_id for r in selection.runs) == ["b", "d"]  # the latest of seed 0
+    assert selection.duplicates == 2 and selection.unfinished == {"FAILED": 1, "RUNNING": 1}
+    text = selection.describe()
+    assert "2 finished runs used" in text and "FAILED 1, RUNNING 1" in text
+    assert "2 duplicate runs" in text
+
+
+def test_a_sweep_name_with_runs_in_the_store_is_refused(smoke_store, tmp_path) -> None:
+    workdir, sweep, _ = smoke_store
+    with pytest.raises(ValueError, match=r"already holds \d+ trial runs"):
+        run_sweep(sweep, storage_path=tmp_path / "elsewhere", workdir=workdir, verbose=0)
+    assert not (tmp_path / "elsewhere").exists()
+
+
+def test_resume_refuses_a_config_that_changed_what_trials_train(tmp_path) -> None:
+    from cast_rllib.tune.runner import _check_same_meaning, _write_meaning
+
+    stored = load_sweep(SMOKE, TINY)
+    _write_meaning(stored, tmp_path)
+    _check_same_meaning(load_sweep(SMOKE, {**TINY, "max_failures": 5}), tmp_path)  # operational
+    changed = load_sweep(SMOKE, {**TINY, "redistribution": {"fit_every": 3},
+                                 "grid": {"seed": [0, 1, 2]}})
+    with pytest.raises(ValueError, match=r"settings\.redistribution\.fit_every: 1 -> 3") as err:
+        _check_same_meaning(changed, tmp_path)
+    assert "grid: 4 trials stored, 6 now" in str(err.value)
+
+
+def test_a_learned_trial_reserves_its_fit_workers_cpu() -> None:
+    from cast_rllib.algorithms import cast_ppo_config
+    from cast_rllib.algorithms.ppo import CASTPPO
+    from cast_rllib.tune.trainable import trial_resources
+
+    def bundles(method, redistribution=None):
+        config = {"trial": {"method": method, "n_predators": 3, "variant": "nonlinear",
+                            "seed": 0, "sign": 1},
+                  "settings": {"redistribution": redistribution or {}}}
+        return trial_resources(1.0)(config).bundles
+
+    assert bundles("cast") == [{"CPU": 1.0}, {"CPU": 1.0}]
+    assert bundles("cast", {"async_fit_cpus": 0.5}) == [{"CPU": 1.0}, {"CPU": 0.5}]
+    assert bundles("cast", {"async_fit": False}) == [{"CPU": 1.0}]
+    assert bundles("episodic") == bundles("gt") == bundles("qmix") == [{"CPU": 1.0}]
+    request = CASTPPO.default_resource_request(cast_ppo_config(method="cast"))
+    assert request.bundles[-1] == {"CPU": 1.0} and len(request.bundles) >= 2
+    assert len(CASTPPO.default_resource_request(cast_ppo_config(method="gt")).bundles) == \
+        len(request.bundles) - 1
+
+
+def test_an_unwritable_mlflow_store_is_refused_before_ray_starts(tmp_path) -> None:
+    sweep = load_sweep(SMOKE, TINY)
+    with pytest.raises(ValueError, match="is not writable"):
+        run_sweep(sweep, storage_path=tmp_path / "runs", workdir=tmp_path, verbose=0,
+                  mlflow_uri=f"sqlite:///{tmp_path / 'no' / 'such' / 'mlflow.db'}")
+    assert not (tmp_path / "runs").exists()

@@ -12,6 +12,7 @@ from ray.tune.registry import ENV_CREATOR, _global_registry
 from cast_rllib.algorithms.batched_env_runner import BatchedMultiAgentEnvRunner
 from cast_rllib.algorithms.env_runner import TORCH_THREADS_KEY, CountingMultiAgentEnvRunner
 from cast_rllib.algorithms.metrics import CASTMetricsCallback
+from cast_rllib.configuration import check_field_types
 from cast_rllib.envs import ENV_NAME, register
 
 SHARED_MODULE = "shared"
@@ -36,6 +37,9 @@ class HarnessSettings:
     # one thread is faster for these small networks and leaves the other core to the
     # background reward-model fit (decision "torch-threads"). None: torch's default.
     torch_threads: int | None = 1
+
+    def __post_init__(self) -> None:
+        check_field_types(self, "setting")
 
 
 def resolve_env(n_predators: int, variant: str, seed: int, env: str | None,

@@ -69,7 +69,8 @@ def cast_ppo_config(n_predators: int = 3, variant: str = "nonlinear", method: st
 
     Args:
         n_predators, variant: Predator-Prey settings (ignored when ``env`` is given).
-        method: ``cast``, ``cast_l``, ``ca_t``, ``gt``, ``gt_trans``, ``gt_team``, ``episodic``
+        method: ``cast``, ``cast_l``, ``ca_t``, ``gt``, ``gt_trans``, ``gt_team``, ``gt_rank``,
+            ``episodic``
             (and any method registered with ``cast_rllib.connectors.register_method``).
         sign: +1 / -1, multiplies learned rewards (paper 2.4).
         seed: reaches the env (``env_config["seed"]``), torch/RLlib (``debugging(seed)``) and

@@ -4,7 +4,10 @@
   ``cast_l`` (Phi_trans's r_tilde), ``ca_t`` (per-step team sum of r_tilde to every agent),
   ``stas`` (the STAS baseline: Shapley attention, linear return decomposition);
 * ground truth from the env's infos (ablations, never a reward model): ``gt`` (individual r),
-  ``gt_trans`` (transformed r_tilde), ``gt_team`` (team reward R_t to every agent);
+  ``gt_trans`` (transformed r_tilde), ``gt_team`` (team reward R_t to every agent),
+  ``gt_rank`` (a fixed per-agent monotone map of the individual r: rank-Gauss through the
+  quantiles of r in the first training batch, i.e. under the initial policy, then frozen --
+  the ceiling of a decomposition identifiable up to a monotone transform, Prop. 2.1);
 * ``episodic``: no rewrite, PPO sees the env's Q at the last step (no decomposition).
 """
 
@@ -41,7 +44,9 @@ GROUND_TRUTH: dict[str, str] = {  # method -> info key
     "gt": "individual_reward",
     "gt_trans": "transformed_reward",
     "gt_team": "team_reward",
+    "gt_rank": "individual_reward",  # through a frozen per-agent rank-Gauss map
 }
+MONOTONE_MAPPED = ("gt_rank",)  # ground-truth methods passed through a fixed monotone map
 PASSTHROUGH = ("episodic",)
 METHODS = tuple(LEARNED) + tuple(GROUND_TRUTH) + PASSTHROUGH
 

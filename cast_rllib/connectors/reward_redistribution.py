@@ -14,7 +14,9 @@ and GAE later reads the rewritten rewards; ``rllib-2.61`` notes §1), on each le
    artificial bootstrap step that PPO appends afterwards keeps reward 0. Until then, the
    env's rewards (Q at the last step) are left as they are.
 
-Ground-truth methods (``gt``, ``gt_trans``, ``gt_team``) copy the env's infos instead, and
+Ground-truth methods (``gt``, ``gt_trans``, ``gt_team``) copy the env's infos instead
+(``gt_rank``: the individual reward through a per-agent rank-Gauss map fitted on the first
+batch and then frozen), and
 ``episodic`` rewrites nothing. The infos are also read, after the rewrite, for the live
 recovery metrics (Spearman against the true individual reward, catch attribution) and
 nothing else.
@@ -28,15 +30,17 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import torch
 from ray.rllib.connectors.connector_v2 import ConnectorV2
 from ray.rllib.core import ALL_MODULES
 
-from cast_rllib.configuration import check_keys
+from cast_rllib.configuration import check_field_types, check_keys
 from cast_rllib.connectors.background_fit import FitWorker, fit_result
 from cast_rllib.connectors.buffer import TrajectoryBuffer
 from cast_rllib.connectors.episodes import EpisodeArrays, episodes_to_arrays, write_rewards
-from cast_rllib.connectors.methods import GROUND_TRUTH, LEARNED, check_method
+from cast_rllib.connectors.methods import GROUND_TRUTH, LEARNED, MONOTONE_MAPPED, check_method
 from cast_rllib.decomposition.metrics import catch_attribution, spearman
+from cast_rllib.decomposition.rt_normalisation import RankGauss
 
 METRIC_PREFIX = "decomposition/"
 
@@ -53,6 +57,12 @@ class RedistributionConfig:
     fit_every: int = 10  # iterations between fits (Algorithm 1's M; Table A3's value is lost)
     trans_steps: int = 50  # Table A3: Phi_trans train_batches
     inv_steps: int = 60  # Table A3: Phi_inv train_batches
+    # Warm-up fit (ours; the paper's code base waits for a full buffer before PPO's first
+    # update): the first fit's Phi_trans / Phi_inv updates (None: trans_steps / inv_steps), on
+    # the warmup_episodes collected under the initial policy. Until it is swapped in, PPO
+    # learns from the env's episodic reward.
+    warmup_trans_steps: int | None = None
+    warmup_inv_steps: int | None = None
     seed: int = 0
     decomposer: dict[str, Any] = field(default_factory=dict)  # e.g. CASTConfig overrides
     # Episodes per minibatch of each fit, passed to the decomposer as ``batch_size`` unless
@@ -78,6 +88,10 @@ class RedistributionConfig:
     ready_r2: float | None = None
 
     def __post_init__(self) -> None:
+        check_field_types(self, "reward-redistribution key")
+        if not isinstance(self.decomposer, dict):
+            raise ValueError(f"reward-redistribution key 'decomposer' must be a mapping of "
+                             f"decomposer options, got {self.decomposer!r}")
         check_method(self.method)
         if self.sign not in (1, -1):
             raise ValueError(f"sign must be +1 or -1, got {self.sign!r}")
@@ -90,6 +104,9 @@ class RedistributionConfig:
         for name in ("buffer_size", "fit_every", "async_fit_threads"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        for name in ("warmup_trans_steps", "warmup_inv_steps"):
+            if getattr(self, name) is not None and int(getattr(self, name)) < 0:
+                raise ValueError(f"{name} must be None or >= 0, got {getattr(self, name)!r}")
         for name in ("warmup_episodes", "trans_steps", "inv_steps"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
@@ -124,6 +141,7 @@ class RewardRedistribution(ConnectorV2):
         self._worker = FitWorker(self.cfg.async_fit_threads, self.cfg.async_fit_cpus)
         self._pending: Any = None  # the background fit: an ObjectRef, or a restored result
         self._swap_at: int | None = None  # the iteration at which it is swapped in
+        self._gt_map: RankGauss | None = None  # gt_rank's frozen map (fitted on first batch)
 
     # ------------------------------------------------------------------ pipeline
     def __call__(self, *, rl_module, batch, episodes, explore=None, shared_data=None,
@@ -149,9 +167,9 @@ class RewardRedistribution(ConnectorV2):
                     self._start_async_fit()
                 else:
                     start = time.perf_counter()
-                    info = self.decomposer.fit(self.buffer.as_batch(),
-                                               trans_steps=self.cfg.trans_steps,
-                                               inv_steps=self.cfg.inv_steps)
+                    trans_steps, inv_steps = self._fit_steps()
+                    info = self.decomposer.fit(self.buffer.as_batch(), trans_steps=trans_steps,
+                                               inv_steps=inv_steps)
                     timing["fit_seconds"] = time.perf_counter() - start
                     timing["fit_wait_seconds"] = timing["fit_seconds"]
                     self._finish_fit(info)
@@ -159,6 +177,8 @@ class RewardRedistribution(ConnectorV2):
                 new_rewards = self.cfg.sign * self.decomposer.redistribute(arrays.batch)
         elif method in GROUND_TRUTH:
             new_rewards = self._ground_truth(arrays, GROUND_TRUTH[method])
+            if method in MONOTONE_MAPPED:
+                new_rewards = self._monotone_map(new_rewards, arrays.batch.mask)
         if new_rewards is not None:
             write_rewards(episodes, arrays, new_rewards)
         if metrics is not None:
@@ -169,6 +189,14 @@ class RewardRedistribution(ConnectorV2):
         if self._pending is not None or len(self.buffer) < max(1, self.cfg.warmup_episodes):
             return False
         return self.n_fits == 0 or self.since_fit >= self.cfg.fit_every
+
+    def _fit_steps(self) -> tuple[int, int]:
+        """(Phi_trans, Phi_inv) updates of the next fit: the warm-up fit's for the first."""
+        c = self.cfg
+        if self.n_fits == 0:
+            return (c.trans_steps if c.warmup_trans_steps is None else c.warmup_trans_steps,
+                    c.inv_steps if c.warmup_inv_steps is None else c.warmup_inv_steps)
+        return c.trans_steps, c.inv_steps
 
     def _finish_fit(self, info: dict[str, float]) -> None:
         self.last_fit = {k: float(v) for k, v in info.items()}
@@ -182,7 +210,7 @@ class RewardRedistribution(ConnectorV2):
         the decomposer in use stays as it is until the swap."""
         if not self._worker.synced:
             self._worker.load(self.decomposer, self.buffer)
-        self._pending = self._worker.fit(self.cfg.trans_steps, self.cfg.inv_steps)
+        self._pending = self._worker.fit(*self._fit_steps())
         self._swap_at = self.iteration + self.cfg.fit_every
 
     def _pending_result(self) -> tuple[Any, dict[str, float], float]:
@@ -234,6 +262,15 @@ class RewardRedistribution(ConnectorV2):
                              "the env does not provide it")
         return np.where(arrays.batch.mask[..., None], values, 0.0)
 
+    def _monotone_map(self, values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """``gt_rank``: each agent's ``values [B, T, N]`` through a rank-Gauss map fitted on
+        the first batch's valid steps and frozen from then on (masked steps stay 0)."""
+        if self._gt_map is None:
+            self._gt_map = RankGauss(values.shape[-1])
+            self._gt_map.fit(values[mask])
+        mapped = self._gt_map(torch.as_tensor(values, dtype=torch.float64)).numpy()
+        return np.where(mask[..., None], mapped, 0.0)
+
     def _log(self, metrics, arrays: EpisodeArrays, new_rewards: np.ndarray | None,
              timing: dict[str, float]) -> None:
         seen = arrays.env_rewards if new_rewards is None else new_rewards
@@ -274,6 +311,7 @@ class RewardRedistribution(ConnectorV2):
             "agent_ids": self.agent_ids, "last_fit": dict(self.last_fit), "dims": self._dims,
             "decomposer": None if self.decomposer is None else self.decomposer.state_dict(),
             "buffer": self.buffer.state_dict() if self.cfg.checkpoint_buffer else None,
+            "gt_map": None if self._gt_map is None else self._gt_map.state_dict(),
         }
 
     def set_state(self, state: dict[str, Any]) -> None:
@@ -291,6 +329,10 @@ class RewardRedistribution(ConnectorV2):
             self.decomposer.load_state_dict(state["decomposer"])
         if state["buffer"] is not None:
             self.buffer.load_state_dict(state["buffer"])
+        self._gt_map = None
+        if state.get("gt_map") is not None:
+            self._gt_map = RankGauss(len(state["gt_map"]["knots"]))
+            self._gt_map.load_state_dict(state["gt_map"])
         self._worker.close()  # its replica is of another run: reloaded at the next fit
         self._pending, self._swap_at = None, None
         pending = state.get("pending_fit")

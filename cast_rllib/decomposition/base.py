@@ -95,6 +95,28 @@ class DecomposerBase:
             "steps_stats": self.steps_stats.state_dict(), **self._rng_state(),
         }
 
+    def state_dict(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def _load_state(self, state: dict[str, Any]) -> None:
+        raise NotImplementedError
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a :meth:`state_dict`; atomic: a state that does not fit (another
+        structure, a key missing) raises ``ValueError`` and leaves the model as it was."""
+        backup = self.state_dict()
+        try:
+            self._load_state(state)
+        except Exception as err:
+            self._load_state(backup)
+            if isinstance(err, KeyError):
+                raise ValueError(f"load_state_dict: the state has no {err.args[0]!r} entry "
+                                 "(not a state of this model)") from None
+            if not isinstance(err, ValueError):
+                raise ValueError(f"load_state_dict: the state does not fit this model "
+                                 f"({err})") from err
+            raise
+
     def _load_base_state(self, state: dict[str, Any], structural: tuple[str, ...]) -> None:
         saved = type(self.config).from_dict(state["config"])
         for key in structural:

@@ -78,6 +78,8 @@ class CASTModel(DecomposerBase):
         inv_steps = c.inv_steps if inv_steps is None else int(inv_steps)
         if trans_steps < 0 or inv_steps < 0:
             raise ValueError("trans_steps and inv_steps must be >= 0")
+        if self.trains_inv and inv_steps > 0 and self.trans_updates + trans_steps == 0:
+            raise ValueError("fit: Phi_trans has never been trained; the iVAE needs its output")
         self._update_statistics(batch)
         train_idx, val_idx = self._split(batch)
         val = self._inputs(batch, val_idx) if val_idx.size else None
@@ -87,8 +89,6 @@ class CASTModel(DecomposerBase):
         frozen_rt = FrozenRt(self._frozen_rt, batch.n_episodes, batch.horizon,
                              self.config.n_agents)
         self._update_rt_statistics(batch, train_idx, frozen_rt)
-        if self.trains_inv and inv_steps > 0 and self.trans_updates == 0:
-            raise ValueError("fit: Phi_trans has never been trained; the iVAE needs its output")
         if self.trains_inv and inv_steps > 0:
             info.update(self._fit_inv(batch, train_idx, val, inv_steps, frozen_rt))
         self.n_fits += 1
@@ -133,7 +133,7 @@ class CASTModel(DecomposerBase):
             "counters": (self.n_fits, self.trans_updates, self.inv_updates),
         }
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
+    def _load_state(self, state: dict[str, Any]) -> None:
         self._load_base_state(state, ("obs_dim", "n_actions", "n_agents", "use_next_obs",
                                       "obs_vectors", "rt_normalisation", "trans_hidden",
                                       "prior_hidden", "encoder_hidden", "decoder_hidden"))

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import math
+import numbers
 from dataclasses import dataclass
 from typing import Any
 
@@ -12,6 +14,11 @@ from cast_rllib.decomposition.rt_normalisation import NORMALISATIONS
 
 ORIENT_REFERENCES = ("decoder", "r_tilde")  # CASTConfig.orient_reference
 LATENT_NETWORKS = ("phi_enc", "phi_f")  # the iVAE networks that give a mean of the latent r_t^n
+HIDDEN_FIELDS = ("trans_hidden", "prior_hidden", "encoder_hidden", "decoder_hidden")
+
+
+def _is_real(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
 @dataclass
@@ -94,11 +101,11 @@ class CASTConfig:
     obs_vectors: tuple[tuple[int, int], ...] = ()
     obs_vector_eps: float = 1e-3  # ours: keeps the log finite at |v| = 0
     # Training episodes of each fit that set the per-agent statistics of r_tilde (align_agents'
-    # means, rt_normalisation's map) and of the latent (calibrate). Ours; was 4 x batch_size
-    # (512) until session 12: re-drawing 512 episodes moved CAST-L's pooled Spearman at N=6 by
-    # up to 0.01-0.02 and biased it low (0.764-0.773 against 0.778-0.780 from 16k episodes,
-    # benchmarks/README.md 3k).
-    stats_episodes: int = 4096
+    # means, rt_normalisation's map) and of the latent (calibrate), counted in agent-episodes
+    # (episodes x n_agents; ours): 4096 episodes at N=3, 2048 at N=6, 819 at N=15, so that
+    # every agent's statistics see the same number of samples whatever N (decision
+    # "stats-sample").
+    stats_agent_episodes: int = 12_288
 
     # --- label-free model selection (ours; the iVAE is non-monotone in training steps) ---
     val_fraction: float = 0.1  # episodes of each fit's batch held out for selection
@@ -140,8 +147,13 @@ class CASTConfig:
     # CAST-L 0.537 / 0.775; 3q).
     reward_network: str = "phi_f"
 
+    @property
+    def stats_episodes(self) -> int:
+        """Episodes in each fit's statistics sample (``stats_agent_episodes`` / N, >= 1)."""
+        return max(1, self.stats_agent_episodes // self.n_agents)
+
     def __post_init__(self) -> None:
-        for name in ("obs_dim", "n_actions", "n_agents", "batch_size", "stats_episodes",
+        for name in ("obs_dim", "n_actions", "n_agents", "batch_size", "stats_agent_episodes",
                      "inv_restarts"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -176,18 +188,42 @@ class CASTConfig:
                              "needs val_fraction > 0")
         self.obs_vectors = check_obs_vectors(self.obs_vectors, self.obs_dim, "CASTConfig")
         check_obs_vector_eps(self.obs_vector_eps, "CASTConfig")
-        for name in ("lr_trans", "lr_inv"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"CASTConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("lr_trans", "lr_inv", "leaky_relu_slope", "obs_norm_eps"):
+            value = getattr(self, name)
+            if not (_is_real(value) and math.isfinite(value) and value > 0):
+                raise ValueError(f"CASTConfig.{name} must be a finite number > 0, got {value!r}")
+        for name in ("sparsity_lambda", "mask_init_logit", "min_logvar", "max_logvar",
+                     "decoder_logvar_init"):
+            value = getattr(self, name)
+            if not (_is_real(value) and math.isfinite(value)):
+                raise ValueError(f"CASTConfig.{name} must be a finite number, got {value!r}")
+        if self.sparsity_lambda < 0:
+            raise ValueError(f"CASTConfig.sparsity_lambda must be >= 0, got "
+                             f"{self.sparsity_lambda!r}")
+        if not (_is_real(self.mask_threshold) and 0.0 <= self.mask_threshold < 1.0):
+            raise ValueError("CASTConfig.mask_threshold must lie in [0, 1) (a sigmoid value), "
+                             f"got {self.mask_threshold!r}")
+        if not self.min_logvar < self.max_logvar:
+            raise ValueError(f"CASTConfig.min_logvar ({self.min_logvar}) must be < max_logvar "
+                             f"({self.max_logvar})")
+        for name in ("use_next_obs", "trans_zero_init", "orient_latent", "align_agents"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"CASTConfig.{name} must be true or false, got "
+                                 f"{getattr(self, name)!r}")
+        for name in HIDDEN_FIELDS:  # YAML / JSON give lists; a string stays invalid
+            value = getattr(self, name)
+            if isinstance(value, list):
+                value = tuple(value)
+                setattr(self, name, value)
+            if not (isinstance(value, tuple) and value and all(
+                    isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in value)):
+                raise ValueError(f"CASTConfig.{name} must be a non-empty list of positive "
+                                 f"layer widths, got {value!r}")
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> "CASTConfig":
         """Build from a plain dict; unknown keys raise ``ValueError`` naming them."""
         check_keys(cls, values, "CASTConfig key")
-        values = dict(values)
-        for key in ("trans_hidden", "prior_hidden", "encoder_hidden", "decoder_hidden"):
-            if key in values:
-                values[key] = tuple(values[key])
         return cls(**values)
 
     def to_dict(self) -> dict[str, Any]:

@@ -213,7 +213,7 @@ class STASModel(DecomposerBase):
                 "opt": copy.deepcopy(self.opt.state_dict()), "updates": self.updates,
                 "agent_shift": self.agent_shift.copy()}
 
-    def load_state_dict(self, state: dict[str, Any]) -> None:
+    def _load_state(self, state: dict[str, Any]) -> None:
         self._load_base_state(state, ("obs_dim", "n_actions", "n_agents", "embed_dim",
                                       "n_layers", "n_heads", "max_len", "use_next_obs",
                                       "obs_vectors"))

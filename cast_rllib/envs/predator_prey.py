@@ -33,14 +33,21 @@ from cast_rllib.envs.mixtures import mixing_matrix, transform_a41
 from cast_rllib.envs.physics import N_ACTIONS, World, WorldSpec
 from cast_rllib.envs.prey import make_prey_policy
 
-_VALID_ACTIONS = frozenset(range(N_ACTIONS))
 
 
-def _scalar(action: Any) -> Any:
-    """A 0-d integer array as a Python int; anything else unchanged (validated after)."""
-    if isinstance(action, np.ndarray) and action.ndim == 0 and action.dtype.kind in "iu":
-        return int(action)
-    return None if isinstance(action, np.ndarray) else action
+def _action_index(action: Any) -> int | None:
+    """An action as a Python int when it is an integer in ``0..N_ACTIONS - 1`` (a Python int,
+    a numpy integer or a 0-d integer array; never a bool or a float), else None."""
+    if type(action) is int:
+        value = action
+    elif isinstance(action, np.integer) or (isinstance(action, np.ndarray) and action.ndim == 0
+                                            and action.dtype.kind in "iu"):
+        value = int(action)
+    else:
+        return None
+    return value if 0 <= value < N_ACTIONS else None
+
+
 _DIST_COEF = np.array(-0.1)  # r_i = -0.1 * min_j d_ij + 10 * #catches (Appendix G.1)
 _CATCH_BONUS = np.array(10.0)
 STATE_KEYS = ("predator_pos", "predator_vel", "prey_pos", "prey_vel", "landmark_pos")
@@ -192,8 +199,15 @@ class PredatorPreyEnv(ParallelEnv):
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-        options = options or {}
+        if options is None:
+            options = {}
+        if not isinstance(options, dict) or set(options) - {"state"}:
+            raise ValueError("reset(options=...) takes None or a dict whose only key is "
+                             f"'state', got {options!r}")
         if "state" in options:
+            if not isinstance(options["state"], dict):
+                raise ValueError(f"options['state'] must be a dict with keys {list(STATE_KEYS)},"
+                                 f" got {options['state']!r}")
             self._set_state(options["state"])
         else:
             pos, landmarks = spawn(self._rng, self.spec, self.spawn_radius)
@@ -210,17 +224,15 @@ class PredatorPreyEnv(ParallelEnv):
         agents = self.possible_agents
         n = self.spec.n_predators
         joint = self._joint_actions
-        try:
-            pred = [actions[a] for a in agents]
-        except KeyError as err:
-            raise ValueError(f"missing action for agent {err.args[0]!r}") from None
-        try:
-            valid = _VALID_ACTIONS.issuperset(pred)
-        except TypeError:  # e.g. 0-d integer arrays (RLlib's stateful-module path)
-            pred = [_scalar(x) for x in pred]
-            valid = _VALID_ACTIONS.issuperset(pred)
-        if not valid:
-            raise ValueError(f"actions must be integers in 0..{N_ACTIONS - 1}, got {actions!r}")
+        if len(actions) != n or not all(a in actions for a in agents):
+            missing = [a for a in agents if a not in actions]
+            unknown = sorted(str(a) for a in set(actions) - set(agents))
+            raise ValueError(f"actions must name exactly the agents {agents}; missing "
+                             f"{missing}, unknown {unknown}")
+        pred = [_action_index(actions[a]) for a in agents]
+        if None in pred:
+            raise ValueError(f"actions must be integers in 0..{N_ACTIONS - 1} (not bools or "
+                             f"floats), got {actions!r}")
         joint[:n] = pred
         joint[n:] = self._prey_actions(self.world)
         self.world.step(joint)

@@ -15,12 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from cast_rllib.report.data import RETURN, choose_signs, load_runs
+from cast_rllib.report.data import RETURN, choose_signs, load_runs, select_runs
 from cast_rllib.report.figures import (ABLATION_METHODS, N_VALUES, VARIANTS, causal_figure,
                                        curves_figure, spearman_table)
 
 METHOD_ORDER = ("cast", "cast_l", "ca_t", "stas", "qmix", "coma", "sqddpg", "gt", "gt_trans",
-                "gt_team", "episodic")
+                "gt_team", "gt_rank", "episodic")
 
 
 def _ordered(methods: set[str]) -> list[str]:
@@ -41,7 +41,8 @@ def build_report(experiment: str, out_dir: str | Path, tracking_uri: str | None 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     all_runs = load_runs(experiment, tracking_uri, workdir)
-    runs, signs = choose_signs(all_runs)
+    selection = select_runs(all_runs)
+    runs, signs = choose_signs(selection.runs)
     methods = _ordered({r.method for r in runs})
     files = []
 
@@ -72,14 +73,16 @@ def build_report(experiment: str, out_dir: str | Path, tracking_uri: str | None 
                          out / f"causal_structure_N{n}.png"):
             files.append(f"causal_structure_N{n}.png")
 
-    (out / "summary.md").write_text(_summary(experiment, all_runs, runs, methods, signs))
+    (out / "summary.md").write_text(_summary(experiment, selection, runs, methods, signs))
     files.append("summary.md")
     if log_to_mlflow:
         _log_report_run(experiment, out, files, tracking_uri, workdir)
-    return {"out_dir": str(out), "files": files, "runs": len(all_runs)}
+    return {"out_dir": str(out), "files": files, "runs": len(all_runs),
+            "runs_used": len(selection.runs), "unfinished": selection.unfinished,
+            "duplicates": selection.duplicates}
 
 
-def _summary(experiment, all_runs, runs, methods, signs) -> str:
+def _summary(experiment, selection, runs, methods, signs) -> str:
     header = ["method"] + [f"{v} N={n}" for v in VARIANTS for n in N_VALUES]
     rows = []
     for method in methods:
@@ -94,12 +97,8 @@ def _summary(experiment, all_runs, runs, methods, signs) -> str:
         rows.append(row)
     sign_rows = [[m, str(n), v, str(s), str(sign)]
                  for (m, n, v, s), sign in sorted(signs.items(), key=lambda kv: str(kv[0]))]
-    status: dict[str, int] = {}
-    for r in all_runs:
-        status[r.status] = status.get(r.status, 0) + 1
     return (f"# Summary of {experiment}\n\n"
-            f"Runs: {len(all_runs)} ({', '.join(f'{k}: {v}' for k, v in sorted(status.items()))})"
-            f"; after the sign search: {len(runs)}.\n\n"
+            f"Runs: {selection.describe()}; after the sign search: {len(runs)}.\n\n"
             "## Final evaluation return Q (mean of the last 3 evaluations; mean ± std over "
             "seeds, number of seeds)\n\n" + _md_table(header, rows) +
             "\n## Chosen signs (paper 2.4: the sign with the better final evaluation return)\n\n"

@@ -25,6 +25,7 @@ class RunData:
     seed: int
     sign: int
     status: str
+    start_time: int = 0  # ms since the epoch (MLflow's run start)
     history: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)  # step, value
     causal_mask: dict | None = None
 
@@ -70,7 +71,8 @@ def load_runs(experiment: str, tracking_uri: str | None = None, workdir: str | P
         try:
             data = RunData(run_id=run.info.run_id, method=tags["method"],
                            n_predators=int(tags["n_predators"]), variant=tags["variant"],
-                           seed=int(tags["seed"]), sign=int(tags["sign"]), status=run.info.status)
+                           seed=int(tags["seed"]), sign=int(tags["sign"]), status=run.info.status,
+                           start_time=int(run.info.start_time or 0))
         except (KeyError, ValueError):
             continue  # not a trial run of this platform
         for key in keys:
@@ -89,6 +91,43 @@ def _mask_artifact(client, run_id: str) -> dict | None:
         return json.loads(Path(path).read_text())
     except Exception:  # noqa: BLE001 - a missing/corrupt artifact is a gap, not a crash
         return None
+
+
+@dataclass
+class RunSelection:
+    """The runs a report reads: FINISHED ones, one per trial; and what was left out."""
+
+    runs: list[RunData]
+    unfinished: dict[str, int]  # status -> runs left out (RUNNING, FAILED, KILLED, ...)
+    duplicates: int  # FINISHED runs of a trial that has a later FINISHED run (left out)
+
+    def describe(self) -> str:
+        parts = [f"{len(self.runs)} finished runs used"]
+        if self.unfinished:
+            parts.append("left out as not finished: " + ", ".join(
+                f"{k} {v}" for k, v in sorted(self.unfinished.items())))
+        if self.duplicates:
+            parts.append(f"{self.duplicates} duplicate runs of the same trial (method, N, "
+                         "variant, seed, sign) left out, the latest of each kept")
+        return "; ".join(parts)
+
+
+def select_runs(runs: list[RunData]) -> RunSelection:
+    """FINISHED runs only, the latest per (method, N, variant, seed, sign)."""
+    unfinished: dict[str, int] = {}
+    latest: dict[tuple, RunData] = {}
+    duplicates = 0
+    for run in runs:
+        if run.status != "FINISHED":
+            unfinished[run.status] = unfinished.get(run.status, 0) + 1
+            continue
+        key = (run.method, run.n_predators, run.variant, run.seed, run.sign)
+        if key in latest:
+            duplicates += 1
+            if run.start_time <= latest[key].start_time:
+                continue
+        latest[key] = run
+    return RunSelection(list(latest.values()), unfinished, duplicates)
 
 
 def choose_signs(runs: list[RunData]) -> tuple[list[RunData], dict[tuple, int]]:

@@ -48,6 +48,33 @@ class TrackingStore:
             raise ValueError(f"MLflow store {self.uri!r} is not reachable: {err}") from None
 
 
+    def check_writable(self) -> None:
+        """Raise ``ValueError`` with the URI if runs could not be written there: an sqlite
+        file in a folder that is missing or not writable, a server that does not answer."""
+        if self.uri.startswith("sqlite:///"):
+            path = Path(self.uri[len("sqlite:///"):])
+            folder = path.parent
+            if not folder.is_dir() or not os.access(folder, os.W_OK) or (
+                    path.exists() and not os.access(path, os.W_OK)):
+                raise ValueError(f"MLflow store {self.uri!r} is not writable (folder {folder} "
+                                 "missing or read-only)")
+        elif self.uri.startswith(("http://", "https://")):
+            _check_server(self.uri)
+
+    def trial_run_count(self, experiment: str) -> int:
+        """Trial runs already tracked under ``experiment`` (0 if there is no such one)."""
+        from mlflow.tracking import MlflowClient
+
+        if self.uri.startswith("sqlite:///") and not Path(self.uri[len("sqlite:///"):]).exists():
+            return 0
+        client = MlflowClient(self.uri)
+        exp = client.get_experiment_by_name(experiment)
+        if exp is None:
+            return 0
+        return len(client.search_runs([exp.experiment_id], filter_string="tags.trial_id != ''",
+                                      max_results=50_000))
+
+
 def _check_server(uri: str, timeout: float = 5.0) -> None:
     """A quick ``/health`` probe (MLflow's own client retries for minutes before failing)."""
     import urllib.error

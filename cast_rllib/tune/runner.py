@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,7 @@ def run_sweep(sweep: SweepConfig, *, storage_path: str | Path = "cast_runs",
     from cast_rllib.tune.trainable import CASTTrainable, trial_resources
 
     store = TrackingStore.resolve(mlflow_uri, workdir)
+    store.check_writable()
     storage = Path(storage_path).resolve()
     experiment_dir = storage / sweep.name
     if resume and not tune.Tuner.can_restore(str(experiment_dir)):
@@ -35,7 +37,19 @@ def run_sweep(sweep: SweepConfig, *, storage_path: str | Path = "cast_runs",
     if not resume and experiment_dir.exists():
         raise ValueError(f"{experiment_dir} exists: pass --resume to finish that sweep, or "
                          "change the sweep name / storage path")
+    if not resume and store.trial_run_count(sweep.name):
+        raise ValueError(f"MLflow experiment {sweep.name!r} in {store.uri} already holds "
+                         f"{store.trial_run_count(sweep.name)} trial runs (another storage "
+                         "path?): pass --resume with that sweep's storage, or another name")
+    if resume:
+        _check_same_meaning(sweep, experiment_dir)
+    if address is None:
+        _check_resources(sweep, _local_cpus())  # before a local Ray starts
     ensure_ray(address)
+    if address is not None:
+        import ray
+
+        _check_resources(sweep, float(ray.cluster_resources().get("CPU", 0.0)))
     register()
     trainable = tune.with_resources(CASTTrainable, trial_resources(sweep.cpus_per_trial))
     if resume:
@@ -59,9 +73,84 @@ def run_sweep(sweep: SweepConfig, *, storage_path: str | Path = "cast_runs",
                 failure_config=tune.FailureConfig(max_failures=sweep.max_failures),
                 callbacks=[logger], progress_reporter=reporter, verbose=verbose),
         )
+    if not resume:
+        _write_meaning(sweep, experiment_dir)
     results = tuner.fit()
     errors = [str(r.error) for r in results if r.error]
     nodes = sorted({str(r.metrics.get("node_id")) for r in results
                     if r.metrics and r.metrics.get("node_id")})
     return {"experiment": sweep.name, "trials": len(results), "errors": errors,
             "mlflow_uri": store.uri, "storage": str(experiment_dir), "node_ids": nodes}
+
+
+def _local_cpus() -> float:
+    """CPUs of the Ray this process uses: the running one's, else what a local one gets."""
+    import ray
+
+    if ray.is_initialized():
+        return float(ray.cluster_resources().get("CPU", 0.0))
+    return float(os.cpu_count() or 1)
+
+
+def _check_resources(sweep: SweepConfig, cpus: float) -> None:
+    """Refuse a sweep whose trials can never be scheduled (they would stay PENDING forever):
+    every trial needs ``cpus_per_trial`` plus, for a learned method, its fit worker's CPU."""
+    from cast_rllib.connectors.background_fit import fit_worker_bundle
+
+    for trial in sweep.trials():
+        fit = fit_worker_bundle(trial["method"], sweep.redistribution)
+        need = sweep.cpus_per_trial + (fit["CPU"] if fit else 0.0)
+        if need > cpus:
+            detail = (f" + {fit['CPU']:g} for its background fit (redistribution."
+                      "async_fit_cpus)" if fit else "")
+            raise ValueError(f"{sweep.source}: a {trial['method']} trial needs "
+                             f"cpus_per_trial={sweep.cpus_per_trial:g}{detail} = {need:g} CPUs, "
+                             f"but Ray has {cpus:g}: lower cpus_per_trial / async_fit_cpus or "
+                             "add nodes")
+
+
+MEANING_FILE = "cast_sweep.json"  # what the trials of a sweep train, checked on --resume
+
+
+def _meaning(sweep: SweepConfig) -> dict[str, Any]:
+    return json.loads(json.dumps({"trials": sweep.trials(), "settings": sweep.trial_settings()}))
+
+
+def _write_meaning(sweep: SweepConfig, experiment_dir: Path) -> None:
+    experiment_dir.mkdir(parents=True, exist_ok=True)
+    (experiment_dir / MEANING_FILE).write_text(json.dumps(_meaning(sweep), indent=1))
+
+
+def _check_same_meaning(sweep: SweepConfig, experiment_dir: Path) -> None:
+    """Refuse a ``--resume`` whose YAML changed what the trials train (grid, iterations,
+    ppo/redistribution/baselines/rllib/env_config), naming the differences; the operational
+    keys (checkpoint_every, max_failures, cpus_per_trial) may change."""
+    path = experiment_dir / MEANING_FILE
+    if not path.exists():
+        return  # a sweep started before this check existed
+    saved, now = json.loads(path.read_text()), _meaning(sweep)
+    diffs = _diff(saved, now)
+    if diffs:
+        raise ValueError(f"--resume: {sweep.source} changed what the stored sweep's trials "
+                         f"train: {'; '.join(diffs[:8])}. Resume with the original config, "
+                         "or start a new sweep (another name)")
+
+
+def _diff(saved: Any, now: Any, where: str = "") -> list[str]:
+    if isinstance(saved, dict) and isinstance(now, dict):
+        out = []
+        for key in sorted(set(saved) | set(now), key=str):
+            if key not in now:
+                out.append(f"{where}{key} removed (was {saved[key]!r})")
+            elif key not in saved:
+                out.append(f"{where}{key} added ({now[key]!r})")
+            else:
+                out += _diff(saved[key], now[key], f"{where}{key}.")
+        return out
+    if saved != now:
+        label = where[:-1] if where.endswith(".") else where
+        if label == "trials":
+            return [f"grid: {len(saved)} trials stored, {len(now)} now"
+                    if len(saved) != len(now) else "grid: other trials"]
+        return [f"{label}: {saved!r} -> {now!r}"]
+    return []

@@ -4,7 +4,7 @@ A sweep YAML has these keys (only ``name`` and ``grid`` are required)::
 
     name: smoke                      # MLflow experiment name and Tune run directory
     grid:                            # axes; every combination is one trial
-      method: [cast, episodic]       # cast cast_l ca_t gt gt_trans gt_team episodic ...
+      method: [cast, episodic]       # cast cast_l ca_t gt gt_trans gt_team gt_rank episodic ...
       n_predators: [3]
       variant: [nonlinear]           # linear | nonlinear
       seed: [0, 1]
@@ -160,8 +160,18 @@ def _check_values(grid: dict[str, list[Any]], source: str) -> None:
             raise SweepConfigError(f"{source}: grid.n_predators value {n!r} must be >= 1")
 
 
+# env_config keys that the grid axes own (or that the harness fixes: the episodic reward),
+# refused so that a trial's labels (tags, report) are what it trains
+AXIS_ENV_KEYS = ("n_predators", "variant", "seed", "reward_mode")
+
+
 def _check_settings(config: SweepConfig) -> None:
     """Let the training code validate the pass-through sections now, not mid-sweep."""
+    owned = sorted(set(config.env_config) & set(AXIS_ENV_KEYS))
+    if owned:
+        raise SweepConfigError(f"{config.source}: env_config sets {owned}, which the grid axes "
+                               "(n_predators, variant, seed) or the harness (reward_mode: "
+                               "episodic) decide; set them in grid instead")
     from cast_rllib.algorithms.ppo import _settings
     from cast_rllib.algorithms.registry import check_baseline_settings
     from cast_rllib.connectors import RedistributionConfig
@@ -174,6 +184,39 @@ def _check_settings(config: SweepConfig) -> None:
         PredatorPreyConfig.from_mapping(config.env_config)
     except ValueError as err:
         raise SweepConfigError(f"{config.source}: {err}") from None
+    _check_trials(config)
+
+
+def _check_trials(config: SweepConfig) -> None:
+    """Build every trial's algorithm config, and its reward model once per (method, N), as
+    the trials will (no Ray needed), so that a nested typo (``redistribution.decomposer``, an
+    ``rllib`` attribute, an env option) fails now, naming the trial."""
+    from cast_rllib.connectors.methods import LEARNED
+    from cast_rllib.envs import PredatorPreyEnv
+    from cast_rllib.tune.trainable import build_trial_config
+
+    settings, seen = config.trial_settings(), set()
+    for trial in config.trials():
+        key = (trial["method"], trial["n_predators"], trial["variant"])
+        if key in seen:  # the seed and sign change no setting's validity
+            continue
+        seen.add(key)
+        label = ", ".join(f"{k}={v}" for k, v in trial.items())
+        try:
+            build_trial_config({"trial": trial, "settings": settings})
+            if trial["method"] in LEARNED:
+                env = PredatorPreyEnv(**{**config.env_config, "n_predators": trial["n_predators"],
+                                         "variant": trial["variant"]})
+                agent = env.possible_agents[0]
+                options = dict(config.redistribution.get("decomposer") or {})
+                fit_batch = config.redistribution.get("fit_batch_size", 64)
+                if fit_batch is not None:
+                    options.setdefault("batch_size", fit_batch)
+                LEARNED[trial["method"]](env.observation_space(agent).shape[0],
+                                         int(env.action_space(agent).n),
+                                         len(env.possible_agents), trial["seed"], options)
+        except (ValueError, TypeError) as err:
+            raise SweepConfigError(f"{config.source}: trial ({label}): {err}") from None
 
 
 def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:

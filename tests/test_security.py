@@ -1,0 +1,132 @@
+"""What a local Ray started by the project exposes: every socket it listens on outside
+loopback refuses a client without the session's token (Linux: reads /proc)."""
+
+from __future__ import annotations
+
+import glob
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+pytestmark = pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="needs Linux /proc")
+
+DRIVER = textwrap.dedent("""
+    import os, sys, time
+    import ray
+    from cast_rllib.ray_session import ensure_ray
+
+    ensure_ray()
+
+    @ray.remote
+    def pid():
+        return os.getpid()
+
+    ray.get([pid.remote() for _ in range(2)])  # workers up and listening
+    print(ray.get_runtime_context().gcs_address, os.environ["RAY_AUTH_TOKEN_PATH"], flush=True)
+    sys.stdin.readline()  # hold the session until the test is done
+""")
+
+
+def _process_tree(root: int) -> set[int]:
+    children: dict[int, list[int]] = {}
+    for stat in glob.glob("/proc/[0-9]*/stat"):
+        try:
+            ppid = int(Path(stat).read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            continue
+        children.setdefault(ppid, []).append(int(stat.split("/")[2]))
+    tree, todo = set(), [root]
+    while todo:
+        pid = todo.pop()
+        tree.add(pid)
+        todo += children.get(pid, [])
+    return tree
+
+
+def _listening_sockets(pids: set[int]) -> list[tuple[str, str, int]]:
+    """(process name, local address, port) of every listening TCP socket of ``pids``."""
+    by_inode = {}
+    for family in ("tcp", "tcp6"):
+        for line in Path(f"/proc/net/{family}").read_text().splitlines()[1:]:
+            fields = line.split()
+            if fields[3] == "0A":  # LISTEN
+                address, port = fields[1].split(":")
+                by_inode[fields[9]] = (address, int(port, 16))
+    found = []
+    for pid in pids:
+        try:
+            name = Path(f"/proc/{pid}/comm").read_text().strip()
+            links = [os.readlink(fd) for fd in glob.glob(f"/proc/{pid}/fd/*")]
+        except OSError:
+            continue
+        for link in links:
+            inode = link[len("socket:["):-1] if link.startswith("socket:[") else None
+            if inode in by_inode:
+                found.append((name, *by_inode[inode]))
+    return found
+
+
+LOOPBACK = {"0100007F", "00000000000000000000000001000000"}  # 127.0.0.1, ::1 in /proc's hex
+
+
+def _host(address: str) -> str:
+    """A host to reach a socket bound to ``address`` (/proc's hex) from this machine."""
+    if len(address) == 8 and address != "00000000":  # IPv4, little-endian
+        return socket.inet_ntoa(bytes.fromhex(address)[::-1])
+    if len(address) == 32 and address.strip("0"):  # IPv6: four little-endian words
+        raw = b"".join(bytes.fromhex(address[i:i + 8])[::-1] for i in range(0, 32, 8))
+        return f"[{socket.inet_ntop(socket.AF_INET6, raw)}]"
+    return "127.0.0.1"  # a wildcard: every interface, loopback included
+
+
+def _http_status(address: str, port: int, token: str | None) -> int | str:
+    headers = {"Authorization": f"Bearer {token}"} if token else {}
+    url = f"http://{_host(address)}:{port}/"
+    try:
+        with urllib.request.urlopen(urllib.request.Request(url, headers=headers),
+                                    timeout=5) as r:
+            return r.status
+    except urllib.error.HTTPError as err:
+        return err.code
+    except Exception as err:  # a gRPC (HTTP/2) server does not speak HTTP/1
+        return type(err).__name__
+
+
+def test_local_ray_refuses_clients_without_the_session_token() -> None:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_AUTH")}
+    driver = subprocess.Popen([sys.executable, "-c", DRIVER], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        gcs, token_path = driver.stdout.readline().split()
+        token = Path(token_path).read_text().strip()
+        assert oct(Path(token_path).stat().st_mode & 0o777) == "0o600"
+        time.sleep(1.0)
+        sockets = _listening_sockets(_process_tree(driver.pid))
+        exposed = [s for s in sockets if s[1] not in LOOPBACK]
+        assert exposed, "expected Ray 2.61's servers on all interfaces (see decision)"
+        grpc = []
+        for name, address, port in exposed:
+            status = _http_status(address, port, None)
+            if isinstance(status, int):  # an HTTP agent: refused without, served with the token
+                assert status == 401, (name, port, status)
+                assert _http_status(address, port, token) != 401, (name, port)
+            else:  # a gRPC server answers HTTP/1 with an HTTP/2 frame
+                assert status in ("BadStatusLine", "RemoteDisconnected"), (name, port, status)
+                grpc.append(name)
+        assert "gcs_server" in grpc
+        probe = subprocess.run(
+            [sys.executable, "-c", f"import ray; ray.init(address={gcs!r}); print('CONNECTED')"],
+            env=env, capture_output=True, text=True, timeout=120)
+        assert probe.returncode != 0 and "CONNECTED" not in probe.stdout
+        assert "AuthenticationError" in probe.stderr
+    finally:
+        driver.communicate("\n", timeout=120)
+    assert not Path(token_path).exists()  # removed with the session
