@@ -17,6 +17,8 @@ import shutil
 import tempfile
 from pathlib import Path
 
+from cast_rllib.ray_reaper import watch
+
 AUTH_MODE_VAR = "RAY_AUTH_MODE"
 TOKEN_PATH_VAR = "RAY_AUTH_TOKEN_PATH"
 
@@ -38,6 +40,7 @@ def ensure_ray(address: str | None = None) -> None:
         # the same agent order in every worker (decision "hash-seed"); a user's value stays
         os.environ.setdefault("PYTHONHASHSEED", "0")
         ray.init(include_dashboard=False)
+        watch(os.getpid())  # a killed driver leaves no Ray agent behind
 
 
 def _require_local_token() -> None:

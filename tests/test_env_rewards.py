@@ -205,7 +205,7 @@ def test_bad_actions_and_prey_outputs_raise() -> None:
             env.step({"predator_0": 0, "predator_1": 0, "predator_2": wrong})
     for fine in (np.int64(1), np.array(3), np.uint8(4)):  # RLlib's integer types step
         env.step({"predator_0": 0, "predator_1": 0, "predator_2": fine})
-    for options, match in (("x", "only key is 'state'"), ({"seed": 1}, "only key is 'state'"),
+    for options, match in (("x", r"takes None or a dict \(key 'state'\)"),
                            ({"state": None}, r"options\['state'\] must be a dict")):
         with pytest.raises(ValueError, match=match):
             env.reset(options=options)

@@ -130,3 +130,31 @@ def test_local_ray_refuses_clients_without_the_session_token() -> None:
     finally:
         driver.communicate("\n", timeout=120)
     assert not Path(token_path).exists()  # removed with the session
+
+
+def test_a_killed_driver_leaves_no_ray_process_behind() -> None:
+    """Ray 2.61's dashboard and runtime-env agents outlive a SIGKILLed driver (and ignore
+    SIGTERM); the reaper that ensure_ray starts ends them."""
+    import signal
+
+    from cast_rllib.ray_reaper import start_time
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_AUTH")}
+    driver = subprocess.Popen([sys.executable, "-c", DRIVER], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True, env=env,
+                              start_new_session=True)
+    driver.stdout.readline()
+    time.sleep(2.0)  # past the reaper's first look at the session
+    tree = {pid: start_time(pid) for pid in _process_tree(driver.pid) - {driver.pid}}
+    names = {Path(f"/proc/{pid}/comm").read_text().strip() for pid in tree}
+    assert {"raylet", "gcs_server"} <= names and any("DashboardA" in n for n in names)
+    os.kill(driver.pid, signal.SIGKILL)
+    driver.wait()
+    deadline = time.time() + 30
+    alive = tree
+    while time.time() < deadline:
+        alive = {pid: t for pid, t in tree.items() if start_time(pid) == t}
+        if not alive:
+            break
+        time.sleep(0.5)
+    assert not alive, [Path(f"/proc/{pid}/comm").read_text().strip() for pid in alive]

@@ -71,6 +71,8 @@ def test_report_writes_every_file(smoke_store, tmp_path) -> None:
         assert (tmp_path / "report" / name).exists(), name
     for name in ("learning_curves.png", "causal_structure_N3.png"):
         assert mpimg.imread(tmp_path / "report" / name).ndim == 3
+    # the smoke sweep is N=3 nonlinear only: one panel of 5 x 4 inches at 90 dpi, no empty ones
+    assert mpimg.imread(tmp_path / "report" / "learning_curves.png").shape[:2] == (360, 450)
     csv_rows = (tmp_path / "report" / "spearman.csv").read_text().strip().splitlines()
     assert [r.split(",")[0] for r in csv_rows] == ["method", "cast", "episodic"]
     assert "—" in (tmp_path / "report" / "spearman.md").read_text()  # N=6/15: marked gaps

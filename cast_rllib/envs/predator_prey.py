@@ -201,9 +201,11 @@ class PredatorPreyEnv(ParallelEnv):
             self._rng = np.random.default_rng(seed)
         if options is None:
             options = {}
-        if not isinstance(options, dict) or set(options) - {"state"}:
-            raise ValueError("reset(options=...) takes None or a dict whose only key is "
-                             f"'state', got {options!r}")
+        # keys other than "state" are ignored, as Gymnasium/PettingZoo envs do (their API
+        # tests pass some)
+        if not isinstance(options, dict):
+            raise ValueError("reset(options=...) takes None or a dict (key 'state'), got "
+                             f"{options!r}")
         if "state" in options:
             if not isinstance(options["state"], dict):
                 raise ValueError(f"options['state'] must be a dict with keys {list(STATE_KEYS)},"

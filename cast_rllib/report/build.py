@@ -3,8 +3,9 @@ artifacts of a ``report`` run in the same MLflow experiment.
 
 Files: ``learning_curves.png`` (Fig. 3), ``spearman.md`` + ``spearman.csv`` (Table A1),
 ``causal_structure_N{n}.png`` (Fig. 4), ``ablation.png`` (Fig. A2, when the ablation methods
-are present) and ``summary.md`` (final returns, chosen signs, run counts). Missing data is a
-marked gap ("—" / "no data"), never a crash.
+are present) and ``summary.md`` (final returns, chosen signs, run counts). Missing data is
+never a crash: tables mark it "—", the learning-curve figures keep only the variants and N
+that have data.
 """
 
 from __future__ import annotations
@@ -46,12 +47,13 @@ def build_report(experiment: str, out_dir: str | Path, tracking_uri: str | None 
     methods = _ordered({r.method for r in runs})
     files = []
 
-    curves_figure(runs, methods, out / "learning_curves.png",
-                  f"{experiment}: evaluation return (EMA over 10 points, mean ± std over seeds)")
-    files.append("learning_curves.png")
+    if curves_figure(runs, methods, out / "learning_curves.png",
+                     f"{experiment}: evaluation return (EMA over 10 points, mean ± std over "
+                     "seeds)"):
+        files.append("learning_curves.png")
     ablation = [m for m in ABLATION_METHODS if m in methods]
-    if len(ablation) >= 2 and any(m.startswith("gt") for m in ablation):
-        curves_figure(runs, ablation, out / "ablation.png", f"{experiment}: ablations (Fig. A2)")
+    if len(ablation) >= 2 and any(m.startswith("gt") for m in ablation) and curves_figure(
+            runs, ablation, out / "ablation.png", f"{experiment}: ablations (Fig. A2)"):
         files.append("ablation.png")
 
     header, rows = spearman_table(runs, methods)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -50,37 +51,47 @@ def method_curve(runs: list[RunData]) -> tuple[np.ndarray, np.ndarray, np.ndarra
     return x, ys.mean(axis=0), ys.std(axis=0)
 
 
-def curves_figure(runs: list[RunData], methods: list[str], path: Path, title: str) -> None:
-    """Fig. 3 / Fig. A2 layout: rows linear / nonlinear, columns N = 3/6/15."""
-    fig, axes = plt.subplots(2, 3, figsize=(15, 8), squeeze=False)
-    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for r, variant in enumerate(VARIANTS):
-        for c, n in enumerate(N_VALUES):
-            ax = axes[r][c]
-            ax.set_title(f"{VARIANT_LABEL[variant]} MPE, N={n}")
-            drawn = 0
-            for k, method in enumerate(methods):
+def curves_figure(runs: list[RunData], methods: list[str], path: Path, title: str) -> bool:
+    """Fig. 3 / Fig. A2 layout: rows linear / nonlinear, columns N = 3/6/15, keeping only the
+    rows and columns that have data (False, and no file, when nothing has)."""
+    curves = {}
+    for variant in VARIANTS:
+        for n in N_VALUES:
+            for method in methods:
                 sel = [x for x in runs if x.method == method and x.variant == variant
                        and x.n_predators == n]
                 curve = method_curve(sel)
-                if curve is None:
+                if curve is not None:
+                    curves[variant, n, method] = curve, len(sel)
+    variants = [v for v in VARIANTS if any(key[0] == v for key in curves)]
+    ns = [n for n in N_VALUES if any(key[1] == n for key in curves)]
+    if not curves:
+        return False
+    fig, axes = plt.subplots(len(variants), len(ns), figsize=(5 * len(ns), 4 * len(variants)),
+                             squeeze=False)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for r, variant in enumerate(variants):
+        for c, n in enumerate(ns):
+            ax = axes[r][c]
+            ax.set_title(f"{VARIANT_LABEL[variant]} MPE, N={n}")
+            for k, method in enumerate(methods):
+                if (variant, n, method) not in curves:
                     continue
-                x, mean, std = curve
+                (x, mean, std), count = curves[variant, n, method]
                 color = colors[k % len(colors)]
-                ax.plot(x, mean, label=f"{method} ({len(sel)})", color=color)
+                ax.plot(x, mean, label=f"{method} ({count})", color=color)
                 ax.fill_between(x, mean - std, mean + std, color=color, alpha=0.2)
-                drawn += 1
-            if not drawn:
-                ax.text(0.5, 0.5, "no data", ha="center", va="center", transform=ax.transAxes,
-                        color="grey")
-            else:
+            if ax.lines:
                 ax.legend(fontsize=8)
+            else:  # a panel of a kept row and column without curves of its own
+                ax.set_axis_off()
             ax.set_xlabel("env steps")
             ax.set_ylabel("evaluation return Q")
-    fig.suptitle(title)
+    fig.suptitle(textwrap.fill(title, width=8 * 5 * len(ns)))  # ~8 characters an inch
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+    return True
 
 
 def spearman_table(runs: list[RunData], methods: list[str]) -> tuple[list[str], list[list[str]]]:

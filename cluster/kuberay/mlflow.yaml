@@ -1,5 +1,7 @@
 # MLflow tracking server for the KubeRay cluster: sqlite + artifacts on a PVC, a ClusterIP
-# Service `mlflow:5000` (reach it with `kubectl port-forward svc/mlflow 5000`).
+# Service `mlflow:5000` (reach it with `kubectl port-forward svc/mlflow 5000`). It binds the
+# pod's interfaces (0.0.0.0) so that the Service reaches it, and has no authentication: keep
+# the Service ClusterIP (never LoadBalancer/NodePort) and the namespace's NetworkPolicy tight.
 apiVersion: apps/v1
 kind: Deployment
 metadata:
