@@ -75,6 +75,8 @@ def train(args: TrainArgs, stdout: TextIO | None = None, stderr: TextIO | None =
     stdout, stderr = stdout or sys.stdout, stderr or sys.stderr  # resolved at call time
     from ray.rllib.algorithms.algorithm import Algorithm
 
+    from cast_rllib.ray_session import ensure_ray
+
     ckpt_dir = Path(args.checkpoint_dir).resolve() if args.checkpoint_dir else None
     state_path = ckpt_dir / STATE_FILE if ckpt_dir else None
     if args.resume:
@@ -89,14 +91,17 @@ def train(args: TrainArgs, stdout: TextIO | None = None, stderr: TextIO | None =
             raise ValueError(f"--resume: the checkpoint in {ckpt_dir} trained another run; "
                              f"these flags differ: {diff}")
         build_config(args.n_predators, args.variant, args.method, args.sign, args.seed)
+        ensure_ray()  # before RLlib would start a Ray of its own (decision "local-ray-auth")
         algo = Algorithm.from_checkpoint(str(ckpt_dir / "checkpoint"))
         print(f"resumed from {ckpt_dir} at iteration {algo.iteration}", file=stderr)
     else:
         if ckpt_dir is not None and (ckpt_dir / "checkpoint").exists():
             raise ValueError(f"{ckpt_dir} already holds a checkpoint: pass --resume or another "
                              "--checkpoint-dir")
-        algo = build_config(args.n_predators, args.variant, args.method, args.sign,
-                            args.seed).build_algo()
+        config = build_config(args.n_predators, args.variant, args.method, args.sign,
+                              args.seed)
+        ensure_ray()
+        algo = config.build_algo()
     last: dict[str, Any] = {}
     start = time.perf_counter()
     try:

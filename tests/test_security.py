@@ -158,3 +158,19 @@ def test_a_killed_driver_leaves_no_ray_process_behind() -> None:
             break
         time.sleep(0.5)
     assert not alive, [Path(f"/proc/{pid}/comm").read_text().strip() for pid in alive]
+
+
+def test_an_algorithm_built_in_a_plain_script_starts_the_authenticated_ray() -> None:
+    """RLlib starts a Ray of its own (dashboard included, no token) when none runs; the
+    project's algorithm starts the project's instead."""
+    script = textwrap.dedent("""
+        import os, ray
+        from cast_rllib.algorithms import cast_ppo_config
+        algo = cast_ppo_config(method="gt", ppo={"evaluation_interval": 0}).build_algo()
+        print(ray.is_initialized(), os.environ.get("RAY_AUTH_MODE"))
+        algo.stop()
+    """)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_AUTH")}
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                         text=True, timeout=300, check=True).stdout.split()
+    assert out[-2:] == ["True", "token"]

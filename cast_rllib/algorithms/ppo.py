@@ -24,6 +24,7 @@ from cast_rllib.connectors import CASTPPOTorchLearner, RedistributionConfig
 from cast_rllib.connectors.background_fit import fit_worker_bundle
 from cast_rllib.connectors.learner import STATE_KEY
 from cast_rllib.connectors.methods import check_method
+from cast_rllib.ray_session import ensure_ray
 
 
 @dataclass
@@ -45,7 +46,13 @@ class PPOSettings(HarnessSettings):
 
 class CASTPPO(PPO):
     """RLlib's PPO whose resource request also holds the CPU of the background reward-model
-    fit (a Tune trial of it reserves that bundle; ``RedistributionConfig.async_fit``)."""
+    fit (a Tune trial of it reserves that bundle; ``RedistributionConfig.async_fit``), and
+    which starts a local Ray the project's way (token auth, decision "local-ray-auth")
+    where RLlib would start its own."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        ensure_ray()  # a no-op inside a Tune trial or a user's own ray.init
+        super().__init__(*args, **kwargs)
 
     @classmethod
     def default_resource_request(cls, config):
