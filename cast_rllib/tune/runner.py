@@ -34,7 +34,10 @@ def run_sweep(sweep: SweepConfig, *, storage_path: str | Path = "cast_runs",
     experiment_dir = storage / sweep.name
     if resume and not tune.Tuner.can_restore(str(experiment_dir)):
         raise ValueError(f"--resume: no restorable sweep in {experiment_dir}")
-    if not resume and experiment_dir.exists():
+    # a start that failed before Tune wrote anything (only our meaning file) may run again
+    started = experiment_dir.exists() and any(p.name != MEANING_FILE
+                                              for p in experiment_dir.iterdir())
+    if not resume and started:
         raise ValueError(f"{experiment_dir} exists: pass --resume to finish that sweep, or "
                          "change the sweep name / storage path")
     if not resume and store.trial_run_count(sweep.name):
@@ -43,13 +46,9 @@ def run_sweep(sweep: SweepConfig, *, storage_path: str | Path = "cast_runs",
                          "path?): pass --resume with that sweep's storage, or another name")
     if resume:
         _check_same_meaning(sweep, experiment_dir)
-    if address is None:
+    if address is None:  # a cluster at an address may scale up: Tune waits for it there
         _check_resources(sweep, _local_cpus())  # before a local Ray starts
     ensure_ray(address)
-    if address is not None:
-        import ray
-
-        _check_resources(sweep, float(ray.cluster_resources().get("CPU", 0.0)))
     register()
     trainable = tune.with_resources(CASTTrainable, trial_resources(sweep.cpus_per_trial))
     if resume:
