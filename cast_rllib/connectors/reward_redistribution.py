@@ -120,6 +120,14 @@ class RedistributionConfig:
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
+    def decomposer_options(self) -> dict[str, Any]:
+        """The options the decomposer is built with: ``decomposer``, plus ``fit_batch_size``
+        as its ``batch_size`` unless ``decomposer`` sets one."""
+        options = dict(self.decomposer)
+        if self.fit_batch_size is not None:
+            options.setdefault("batch_size", self.fit_batch_size)
+        return options
+
 
 class RewardRedistribution(ConnectorV2):
     """Learner connector piece; see the module docstring."""
@@ -243,10 +251,8 @@ class RewardRedistribution(ConnectorV2):
                              f"{self._dims} to {dims}")
 
     def _new_decomposer(self):
-        options = dict(self.cfg.decomposer)
-        if self.cfg.fit_batch_size is not None:
-            options.setdefault("batch_size", self.cfg.fit_batch_size)
-        model = LEARNED[self.cfg.method](*self._dims, self.cfg.seed, options)
+        model = LEARNED[self.cfg.method](*self._dims, self.cfg.seed,
+                                         self.cfg.decomposer_options())
         if self.cfg.ready_r2 is not None and getattr(getattr(model, "config", None),
                                                      "val_fraction", None) == 0:
             raise ValueError("ready_r2 reads the held-out R^2 of Q, but the decomposer holds "

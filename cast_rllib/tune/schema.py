@@ -191,6 +191,7 @@ def _check_trials(config: SweepConfig) -> None:
     """Build every trial's algorithm config, and its reward model once per (method, N), as
     the trials will (no Ray needed), so that a nested typo (``redistribution.decomposer``, an
     ``rllib`` attribute, an env option) fails now, naming the trial."""
+    from cast_rllib.connectors import RedistributionConfig
     from cast_rllib.connectors.methods import LEARNED
     from cast_rllib.envs import PredatorPreyEnv
     from cast_rllib.tune.trainable import build_trial_config
@@ -208,10 +209,8 @@ def _check_trials(config: SweepConfig) -> None:
                 env = PredatorPreyEnv(**{**config.env_config, "n_predators": trial["n_predators"],
                                          "variant": trial["variant"]})
                 agent = env.possible_agents[0]
-                options = dict(config.redistribution.get("decomposer") or {})
-                fit_batch = config.redistribution.get("fit_batch_size", 64)
-                if fit_batch is not None:
-                    options.setdefault("batch_size", fit_batch)
+                options = RedistributionConfig.from_dict(
+                    {**config.redistribution, "method": trial["method"]}).decomposer_options()
                 LEARNED[trial["method"]](env.observation_space(agent).shape[0],
                                          int(env.action_space(agent).n),
                                          len(env.possible_agents), trial["seed"], options)
