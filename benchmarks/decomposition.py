@@ -2,8 +2,8 @@
 
 1. Fit throughput (trajectories/s) of Phi_trans and Phi_inv updates, N = 3/6/15 (env shapes).
 2. Synthetic nonlinear mixture: Spearman vs fitting steps, CAST vs CAST-L.
-3. Random-policy Predator-Prey episodes (uniform random predators; ``--prey random`` as in the
-   calibration note, or the env's default ``flee``), N = 3/6/15, linear and nonlinear, with and
+3. Random-policy Predator-Prey episodes (uniform random predators; ``--prey random``, with 5x
+   the catches, or the env's default ``flee``), N = 3/6/15, linear and nonlinear, with and
    without ``use_next_obs``: pooled |Spearman| on held-out episodes of CAST (latent r) and CAST-L
    (Phi_trans's r_tilde) against the true individual reward, and the causal-mask AUROC; beside
    them the |Spearman| of the *true* transformed reward g(r)_n (the most CAST-L can reach: a
@@ -31,7 +31,9 @@ import torch
 from cast_rllib.decomposition import (CASTConfig, CASTModel, STASConfig, STASModel,
                                       TrajectoryBatch)
 from cast_rllib.decomposition.metrics import causal_mask_auroc, return_r2, spearman
-from cast_rllib.decomposition.synthetic import collect_env_episodes, synthetic_batch
+from cast_rllib.decomposition.synthetic import synthetic_batch
+from cast_rllib.envs.episodes import collect_env_episodes
+from cast_rllib.envs.mixtures import nonlinear_mixture
 from cast_rllib.envs import PredatorPreyEnv
 from streaming import StreamSpec, ivae_stage, stream  # benchmarks/streaming.py
 
@@ -151,7 +153,7 @@ def test_data(n: int, variant: str, prey: str, next_obs: bool = True):
 
 def with_obs_vectors(options: dict, n: int, wanted: bool) -> dict:
     """``options`` plus, if ``wanted``, ``obs_vectors`` = every (x, y) pair of the N-predator
-    observation (``--obs-vectors``, README 3m)."""
+    observation (``--obs-vectors``; decision "obs-vectors-off")."""
     if not wanted:
         return options
     return {**options, "obs_vectors": PredatorPreyEnv(n_predators=n).observation_vectors()}
@@ -176,8 +178,8 @@ def main() -> None:
                     help='extra CASTConfig fields of sections 3-4, e.g. \'{"rt_normalisation": '
                          '"rank_gauss_then_standardise", "inv_restarts": 1}\'')
     ap.add_argument("--prey", default="random", choices=("random", "flee"),
-                    help="prey policy of the env episodes of sections 3-5 (random: as in the "
-                         "calibration note; flee: the env's default scripted prey)")
+                    help="prey policy of the env episodes of sections 3-5 (random: uniform, 5x "
+                         "the catches of flee; flee: the env's default scripted prey)")
     ap.add_argument("--next-obs", default="both", choices=("both", "on", "off"),
                     help="use_next_obs settings of the section-3 rows")
     ap.add_argument("--budget", default=None, metavar="EPISODES/TRANS/INV",
@@ -207,8 +209,8 @@ def main() -> None:
         print("\n## 2. Synthetic nonlinear mixture (N=3, D=8, T=10, 3000 episodes, batch 128)\n")
         print("| updates (trans = inv) | CAST | CAST phi_f | CAST-L | mask AUROC |\n"
               "|---|---|---|---|---|")
-        train, _ = synthetic_batch(3000, horizon=10, mixture="nonlinear", seed=0)
-        test, truth = synthetic_batch(500, horizon=10, mixture="nonlinear", seed=1)
+        train, _ = synthetic_batch(3000, horizon=10, mixture=nonlinear_mixture, seed=0)
+        test, truth = synthetic_batch(500, horizon=10, mixture=nonlinear_mixture, seed=1)
         model = CASTModel(CASTConfig(obs_dim=8, n_actions=5, n_agents=3, batch_size=128))
         done = 0
         for target in (100, 250, 500, 1000, 2000):
@@ -224,18 +226,7 @@ def main() -> None:
         print("| N | variant | train episodes | updates trans/inv | next obs | CAST | CAST phi_f "
               "| CAST-L | true r_tilde | mask AUROC | Phi_trans R^2 | CAST per agent (signed) "
               "| fit s |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-        # N=3 is the calibration note's full budget (14k episodes, 8k Phi_trans / 3k Phi_inv
-        # updates, ~20 min on one core). N=6: the smallest budget run here where Phi_trans
-        # explains Q (held-out R^2 0.52, 0.83 with next obs; 5k episodes 2k/1k updates gave
-        # R^2 <= 0), ~1 hour on one core; select_every 100 there, as the held-out split is 8k
-        # episodes. N=15 is still scaled down to ~15 minutes (R^2 < 0; 40k episodes and
-        # 5000/1500 updates, ~40 min, also left R^2 < 0, and at 80k episodes Phi_trans overfits
-        # before its held-out R^2 passes ~0.05, README 3i-3j). With --obs-vectors Phi_trans
-        # fits Q at N=15 on a stream of fresh episodes (trans_probe.py --stream, README 3m):
-        # there, the row streams 450k episodes (225 chunks of 2000, 20 Phi_trans updates each,
-        # ~90 min on one core: model seed 0 fitted the catches by ~1500 updates, seed 1 only
-        # between 3300 and 3900, README 3o) and fits the iVAE on 20k more (4 x 500 updates,
-        # select_every 50); --next-obs both streams it twice.
+        # Budgets per N: decision "decomposition-benchmark-plan"; --next-obs both streams twice.
         plan = {3: (14000, 8000, 3000, 20), 6: (80000, 10000, 3000, 100), 15: (2000, 1000, 500, 20)}
         stream_plan = {15: (450000, 4500, 2000, 50)}  # with --obs-vectors
         wanted = {int(n) for n in args.agents.split(",")}
@@ -298,9 +289,9 @@ def main() -> None:
         print("| data | updates | CAST | STAS | CAST traj/s | STAS traj/s | CAST/STAS |")
         print("|---|---|---|---|---|---|---|")
         data = []
-        for mixture in ("identity", "nonlinear"):
-            train, _ = synthetic_batch(3000, horizon=10, mixture=mixture, seed=0)
-            test, truth = synthetic_batch(500, horizon=10, mixture=mixture, seed=1)
+        for mixture, g in (("identity", "identity"), ("nonlinear", nonlinear_mixture)):
+            train, _ = synthetic_batch(3000, horizon=10, mixture=g, seed=0)
+            test, truth = synthetic_batch(500, horizon=10, mixture=g, seed=1)
             data.append((f"synthetic {mixture}", train, test, truth, int(1000 * s)))
         for variant in ("linear", "nonlinear"):
             train, test, truth = env_data(int(7000 * s), 3, variant, args.prey)

@@ -27,7 +27,7 @@ from cast_rllib.algorithms import cast_ppo_config
 from cast_rllib.connectors import register_method
 from cast_rllib.decomposition import CASTConfig, CASTModel, TrajectoryBatch
 from cast_rllib.decomposition.metrics import catch_attribution, spearman
-from cast_rllib.decomposition.synthetic import collect_env_episodes
+from cast_rllib.envs.episodes import collect_env_episodes
 
 TEST_SEED = 1  # held-out episodes (the fitting episodes use seed 0)
 

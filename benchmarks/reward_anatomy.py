@@ -1,8 +1,8 @@
 """Where the pooled Spearman of a Phi_trans comes from: catch and non-catch agent-steps
-(prints markdown tables; benchmarks/README.md 3o).
+(prints markdown tables; benchmarks/README.md, "Reward anatomy").
 
 In Predator-Prey the individual reward is r = -0.1 * distance to the nearest prey + 10 per catch
-(envs/predator_prey.py). The first table splits the variance of Q on the 500 held-out
+(cast_rllib/envs/predator_prey.py). The first table splits the variance of Q on the 500 held-out
 random-policy episodes of decomposition.py (seed 1) into the steps where some predator catches
 and the rest; the second reads, for every saved model state given (trans_probe.py's ``--state``
 files, or any ``{"model": CASTModel.state_dict()}`` / bare state dict), how its transformed

@@ -1,9 +1,10 @@
 """Fresh random-policy Predator-Prey episodes for the N=15 benchmarks (shared by
 ``trans_probe.py --stream`` and ``decomposition.py``'s N=15 row with ``--obs-vectors``).
 
-At N=15 Phi_trans overfits a fixed buffer before it fits Q (benchmarks/README.md 3j), and the
-~150k episodes it needs do not fit in memory at once; so Phi_trans is fitted on a stream of
-fresh chunks, each fitted once and dropped, and the iVAE then on its own fresh episodes.
+At N=15 Phi_trans overfits a fixed buffer before it fits Q (decision
+"decomposition-benchmark-plan"), and the ~150k episodes it needs do not fit in memory at once;
+so Phi_trans is fitted on a stream of fresh chunks, each fitted once and dropped, and the iVAE
+then on its own fresh episodes.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from collections.abc import Iterator
 import torch
 
 from cast_rllib.decomposition import CASTModel, TrajectoryBatch
-from cast_rllib.decomposition.synthetic import collect_env_episodes
+from cast_rllib.envs.episodes import collect_env_episodes
 
 PARENT_POLL_SECONDS = 1.0  # how often a producer checks that its consumer is still alive
 STREAM_SEED = 1000  # chunk k of a stream is rolled out with seed STREAM_SEED + k

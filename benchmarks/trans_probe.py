@@ -4,7 +4,7 @@ Trains only Phi_trans (``inv_steps=0``) and reports, every ``--every`` updates, 
 explained by ``sum_t sum_n r_tilde`` on 1000 training episodes and on 500 held-out ones, and
 CAST-L's pooled |Spearman| against the true individual reward (ground truth for that column
 only). ``--config`` takes extra CASTConfig fields as JSON; ``{"val_fraction": 0.0}`` turns
-held-out selection off so the raw trajectory shows (benchmarks/README.md 3j).
+held-out selection off so the raw trajectory shows.
 
 ``--stream CHUNK`` trains on fresh episodes instead: a producer process rolls out ``CHUNK``
 episodes at a time and every chunk is fitted once (``--every`` updates) and then dropped, so no
@@ -15,8 +15,8 @@ it is fitted (progressive validation), averaged over the chunks since the last r
 run can be continued in pieces (a resumed stream starts after the last chunk it fitted).
 ``--inv-fits K`` then fits the iVAE on top of the final Phi_trans (``K`` fits of
 ``--inv-updates`` on ``--inv-episodes`` fresh episodes, held-out selection on) and prints
-section 3's columns after each fit (benchmarks/README.md 3l). ``--obs-vectors`` adds the
-observation's 2-D vectors to the config (``CASTConfig.obs_vectors``, 3m).
+section 3's columns after each fit. ``--obs-vectors`` adds the observation's 2-D vectors to
+the config (``CASTConfig.obs_vectors``; decision "obs-vectors-off").
 
     python benchmarks/trans_probe.py --agents 15 --episodes 80000 --updates 2000 \\
         --config '{"val_fraction": 0.0}'
@@ -130,7 +130,7 @@ def main() -> None:
     ap.add_argument("--batch-size", type=int, default=128)
     ap.add_argument("--config", type=json.loads, default={}, help="extra CASTConfig fields")
     ap.add_argument("--obs-vectors", action="store_true",
-                    help="add the observation's 2-D vectors to the config (README 3m)")
+                    help="add the observation's 2-D vectors to the config")
     args = ap.parse_args()
     torch.set_num_threads(1)
     args.next_obs = bool(args.config.get("use_next_obs", False))

@@ -12,11 +12,12 @@ import pytest
 from cast_rllib.decomposition import CASTConfig, CASTLinear, CASTModel, CATeam
 from cast_rllib.decomposition.metrics import causal_mask_auroc, return_r2, spearman
 from cast_rllib.decomposition.synthetic import synthetic_batch
+from cast_rllib.envs.mixtures import nonlinear_mixture
 
 SIZES = dict(horizon=10, n_agents=3, obs_dim=8, n_relevant=2)
 
 
-def _fit(mixture: str, model_cls=CASTModel, inv_steps: int = 1000):
+def _fit(mixture, model_cls=CASTModel, inv_steps: int = 1000):
     train, _ = synthetic_batch(3000, mixture=mixture, seed=0, **SIZES)
     test, truth = synthetic_batch(500, mixture=mixture, seed=1, **SIZES)
     model = model_cls(CASTConfig(obs_dim=8, n_actions=5, n_agents=3, seed=0, batch_size=128))
@@ -32,7 +33,7 @@ def identity_fit():
 
 @pytest.fixture(scope="module")
 def nonlinear_fit():
-    return _fit("nonlinear")
+    return _fit(nonlinear_mixture)
 
 
 def test_identity_mixture_recovers_individual_rewards(identity_fit) -> None:

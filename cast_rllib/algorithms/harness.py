@@ -22,9 +22,8 @@ SHARED_MODULE = "shared"
 class HarnessSettings:
     """Sampling and evaluation settings (paper App. I.4 / Table A3 where given)."""
 
-    num_env_runners: int = 0  # 0: sample in the trainer process (fits 2 CPUs, notes §7-8)
-    # Batched inference, the main throughput lever: 80 x 25-step episodes = one 2000-step
-    # iteration per sample() call (benchmarks/README.md).
+    num_env_runners: int = 0  # 0: sample in the trainer process; decision "env-runners-0"
+    # 80 x 25-step episodes = one 2000-step iteration per sample(); decision "envs-per-runner".
     num_envs_per_env_runner: int = 80
     evaluation_interval: int = 1  # I.4: "validation is performed per training epoch"
     evaluation_episodes: int = 30  # Table A3: evaluation episodes

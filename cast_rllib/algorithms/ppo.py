@@ -36,10 +36,10 @@ class PPOSettings(HarnessSettings):
     gamma: float = 1.0  # I.4: discount factor 1.00
     lambda_: float = 0.95  # ours (paper silent)
     train_batch_size: int = 2000  # I.4: 2e3 env steps per iteration (80 episodes of 25)
-    minibatch_size: int = 500  # ours: throughput on 2 CPUs (benchmarks/README.md)
+    minibatch_size: int = 500  # ours: throughput on 2 CPUs; decision "ppo-minibatch"
     num_epochs: int = 3  # ours: as above
     entropy_coeff: float = 0.01  # ours
-    # The only reward may be a large terminal Q: never clip the value loss (notes §2, §9).
+    # The only reward may be a large terminal Q: no value-loss clip; decision "no-value-clip".
     vf_clip_param: float = math.inf
     hidden: tuple[int, ...] = (64, 64)  # Table A2: policy/critic FC64-FC64
 
@@ -76,9 +76,9 @@ def cast_ppo_config(n_predators: int = 3, variant: str = "nonlinear", method: st
 
     Args:
         n_predators, variant: Predator-Prey settings (ignored when ``env`` is given).
-        method: ``cast``, ``cast_l``, ``ca_t``, ``gt``, ``gt_trans``, ``gt_team``, ``gt_rank``,
-            ``episodic``
-            (and any method registered with ``cast_rllib.connectors.register_method``).
+        method: ``cast``, ``cast_l``, ``ca_t``, ``stas``, ``gt``, ``gt_trans``, ``gt_team``,
+            ``gt_rank``, ``episodic`` (and any method registered with
+            ``cast_rllib.connectors.register_method``).
         sign: +1 / -1, multiplies learned rewards (paper 2.4).
         seed: reaches the env (``env_config["seed"]``), torch/RLlib (``debugging(seed)``) and
             the decomposer.

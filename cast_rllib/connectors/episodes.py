@@ -37,7 +37,7 @@ class EpisodeArrays:
 
 
 def is_complete(episode) -> bool:
-    """``True`` for a whole episode: started at env step 0 and done (``rllib-2.61`` notes §3)."""
+    """``True`` for a whole episode: from env step 0 and done (decision "complete-episodes")."""
     return episode.env_t_started == 0 and episode.is_done
 
 
@@ -106,7 +106,7 @@ def write_rewards(episodes: Sequence, arrays: EpisodeArrays, new_rewards: np.nda
         for j, aid in enumerate(arrays.agent_ids):
             sa = ep.agent_episodes[aid]
             data = getattr(sa.rewards, "data", None)
-            # Episodes that crossed a process boundary hold read-only arrays (notes §9 P1).
+            # Read-only arrays after a process boundary; decision "writable-rewards".
             if isinstance(data, np.ndarray) and not data.flags.writeable:
                 sa.rewards.data = data.copy()
             sa.set_rewards(new_data=np.asarray(new_rewards[i, :t, j], dtype=np.float32),

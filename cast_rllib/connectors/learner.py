@@ -1,7 +1,7 @@
 """``CASTPPOTorchLearner``: PPO's torch Learner with the reward redistribution installed.
 
 RLlib 2.61's Learner neither checkpoints learner connectors nor lets a config-level connector
-see raw episodes (``rllib-2.61`` notes §1, §4), so this subclass
+see raw episodes (decision "connector-placement"), so this subclass
 
 * inserts :class:`RewardRedistribution` *before* ``AddOneTsToEpisodesAndTruncate`` (raw T-step
   episodes; GAE later reads the rewritten rewards) and asserts the resulting order;

@@ -217,15 +217,9 @@ class DecomposerBase:
              chunk: int = INFERENCE_CHUNK) -> np.ndarray:
         """Apply ``fn(inputs) -> [b, T, N]`` chunk-wise without gradients; masked steps -> 0."""
         out = np.zeros(batch.mask.shape + (self.config.n_agents,), dtype=np.float32)
-        self._eval_mode()
         with torch.no_grad():
             for start in range(0, batch.n_episodes, chunk):
                 sl = slice(start, start + chunk)
                 inp = self._inputs(batch, sl)
                 out[sl] = (fn(inp) * inp.m[..., None]).numpy()
         return out
-
-
-
-    def _eval_mode(self) -> None:
-        """Put the model's torch modules in eval mode (overridden by subclasses)."""

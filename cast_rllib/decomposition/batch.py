@@ -106,22 +106,6 @@ class TrajectoryBatch:
             next_obs=None if self.next_obs is None else self.next_obs[index],
         )
 
-    @staticmethod
-    def concatenate(batches: list["TrajectoryBatch"]) -> "TrajectoryBatch":
-        """Stack batches of equal T, N, D along the episode axis."""
-        if not batches:
-            raise ValueError("concatenate: no batches given")
-        with_next = [b.next_obs is not None for b in batches]
-        if any(with_next) and not all(with_next):
-            raise ValueError("concatenate: either all batches carry next_obs or none")
-        return TrajectoryBatch(
-            obs=np.concatenate([b.obs for b in batches]),
-            actions=np.concatenate([b.actions for b in batches]),
-            episode_return=np.concatenate([b.episode_return for b in batches]),
-            mask=np.concatenate([b.mask for b in batches]),
-            next_obs=np.concatenate([b.next_obs for b in batches]) if all(with_next) else None,
-        )
-
 
 def _finite_float(name: str, value: np.ndarray, ndim: int) -> np.ndarray:
     arr = np.asarray(value)

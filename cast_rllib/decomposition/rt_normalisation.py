@@ -8,11 +8,11 @@ increasing ``h_n`` keeps what it can recover; it changes what its Gaussian decod
 * ``RankGauss``: through the empirical CDF onto N(0, 1). Phi_trans's ``r_tilde`` is heavy-tailed
   on Predator-Prey: rare collisions sit ~20 standard deviations above the bulk, whose spread (the
   distance term, which carries most of the ranking) is then ~0.05 standard deviations -- below
-  the decoder's noise, so a standardised latent stops encoding it (N=6, benchmarks/README.md 3d).
+  the decoder's noise, so a standardised latent stops encoding it (N=6; decision "rank-gauss").
 * ``RankGaussThenStandardise``: rank-Gauss for the iVAE's first ``warmup`` updates, standardised
-  after. Our reading of benchmarks/README.md 3g: the rank-Gauss phase orients every agent's
-  latent along the bulk, and the standardised phase, started there, keeps it (N=6) or unmixes
-  further through the collision jumps (N=3).
+  after (decision "rank-gauss"). Our reading: the rank-Gauss phase orients every agent's latent
+  along the bulk, and the standardised phase, started there, keeps it (N=6) or unmixes further
+  through the collision jumps (N=3).
 
 Every map is refitted at the start of each fit, ``fit(values, inv_updates)`` with the number of
 iVAE updates made before that fit (only the scheduled map uses it).

@@ -148,7 +148,7 @@ class STASModel(DecomposerBase):
         feat = self.features.n_features * (2 if config.use_next_obs else 1)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed)
-            self.net = STASNetwork(config, feat)
+            self.net = STASNetwork(config, feat).eval()  # fit() trains, then evaluates again
         self.opt = torch.optim.Adam(self.net.parameters(), lr=config.lr,
                                     weight_decay=config.weight_decay)
         self.updates = 0
@@ -221,6 +221,3 @@ class STASModel(DecomposerBase):
         self.opt.load_state_dict(state["opt"])
         self.updates = state["updates"]
         self.agent_shift = np.array(state["agent_shift"])
-
-    def _eval_mode(self) -> None:
-        self.net.eval()

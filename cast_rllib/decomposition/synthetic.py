@@ -1,7 +1,8 @@
-"""Trajectory batches with known answers: synthetic data and Predator-Prey rollouts.
+"""Synthetic trajectory batches with known answers.
 
-Both return a :class:`TrajectoryBatch` (what a reward model may see) and a
-:class:`GroundTruth` (what only evaluation metrics may see).
+:func:`synthetic_batch` returns a :class:`TrajectoryBatch` (what a reward model may see) and a
+:class:`GroundTruth` (what only evaluation metrics may see); Predator-Prey rollouts with the same
+pair live beside the env (``cast_rllib.envs.episodes``).
 """
 
 from __future__ import annotations
@@ -12,9 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from cast_rllib.decomposition.batch import TrajectoryBatch
-from cast_rllib.envs.mixtures import nonlinear_mixture
 
-MIXTURES = ("identity", "circulant", "nonlinear")
+MIXTURES = ("identity", "circulant")  # by name; any other mixture is given as a function
 
 
 @dataclass(frozen=True)
@@ -36,19 +36,23 @@ def circulant_mixture(r: np.ndarray) -> np.ndarray:
     return r + 0.5 * np.roll(r, -1, axis=-1) + 0.25 * np.roll(r, -2, axis=-1)
 
 
-def mixture_fn(name: str) -> Callable[[np.ndarray], np.ndarray]:
-    """``identity``, ``circulant`` (linear) or ``nonlinear`` (Listings 1-3 + Eq. A41)."""
-    if name == "identity":
+Mixture = str | Callable[[np.ndarray], np.ndarray]
+
+
+def mixture_fn(mixture: Mixture) -> Callable[[np.ndarray], np.ndarray]:
+    """``identity``, ``circulant`` (linear), or a function ``g`` of ``r [..., N]`` itself (e.g.
+    the paper's nonlinear mixture, ``cast_rllib.envs.mixtures.nonlinear_mixture``)."""
+    if callable(mixture):
+        return mixture
+    if mixture == "identity":
         return lambda r: r
-    if name == "circulant":
+    if mixture == "circulant":
         return circulant_mixture
-    if name == "nonlinear":
-        return nonlinear_mixture
-    raise ValueError(f"mixture must be one of {MIXTURES}, got {name!r}")
+    raise ValueError(f"mixture must be one of {MIXTURES} or a function, got {mixture!r}")
 
 
 def synthetic_batch(n_episodes: int, horizon: int = 10, n_agents: int = 3, obs_dim: int = 8,
-                    n_relevant: int = 2, n_actions: int = 5, mixture: str = "identity",
+                    n_relevant: int = 2, n_actions: int = 5, mixture: Mixture = "identity",
                     noise_std: float = 0.0, variable_length: bool = False, seed: int = 0,
                     function_seed: int = 0) -> tuple[TrajectoryBatch, GroundTruth]:
     """Episodes whose individual rewards depend on ``n_relevant`` known observation dims.
@@ -88,59 +92,3 @@ def synthetic_batch(n_episodes: int, horizon: int = 10, n_agents: int = 3, obs_d
                             mask=mask)
     return batch, GroundTruth(individual=individual, transformed=transformed,
                               causal_mask=true_mask)
-
-
-def predator_prey_truth_mask(n_predators: int, n_prey: int, n_landmarks: int,
-                             time_feature: bool = False) -> np.ndarray:
-    """Reward-relevant predator observation dims: the prey's relative positions (Fig. 4)."""
-    start = 4 + 2 * n_landmarks + 2 * (n_predators - 1)
-    dim = 4 + 2 * n_landmarks + 2 * (n_predators + n_prey - 1) + 2 * n_prey + int(time_feature)
-    mask = np.zeros((n_predators, dim), dtype=bool)
-    mask[:, start:start + 2 * n_prey] = True
-    return mask
-
-
-def collect_env_episodes(n_episodes: int, seed: int = 0,
-                         policy: Callable[[dict[str, np.ndarray]], dict[str, int]] | None = None,
-                         keep_next_obs: bool = True,
-                         **env_kwargs) -> tuple[TrajectoryBatch, GroundTruth]:
-    """Roll out ``PredatorPreyEnv(**env_kwargs)`` (episodic reward) for ``n_episodes``.
-
-    ``policy(obs_dict) -> action_dict``; default: uniform random predators. The batch holds
-    observations, actions, next observations (unless ``keep_next_obs`` is False: they double
-    the memory, and only ``CASTConfig.use_next_obs`` reads them) and Q from the env's
-    *rewards*; the ground truth comes from the infos, for evaluation only.
-    """
-    from cast_rllib.envs import PredatorPreyEnv
-
-    env = PredatorPreyEnv(**{**env_kwargs, "reward_mode": "episodic"})
-    rng = np.random.default_rng(seed)
-    agents = env.possible_agents
-    n, t_max, d = len(agents), env.max_steps, env.observation_space(agents[0]).shape[0]
-    obs = np.zeros((n_episodes, t_max, n, d), dtype=np.float32)
-    next_obs = np.zeros_like(obs) if keep_next_obs else None
-    actions = np.zeros((n_episodes, t_max, n), dtype=np.int64)
-    truth = {k: np.zeros((n_episodes, t_max, n)) for k in ("individual", "transformed", "catches")}
-    q = np.zeros(n_episodes, dtype=np.float32)
-    for b in range(n_episodes):
-        o, _ = env.reset(seed=int(rng.integers(2**31)))
-        for t in range(t_max):
-            if policy is not None:
-                act = policy(o)
-            else:
-                act = dict(zip(agents, rng.integers(0, 5, n).tolist()))
-            o2, rew, _, _, info = env.step(act)
-            obs[b, t] = [o[a] for a in agents]
-            if next_obs is not None:
-                next_obs[b, t] = [o2[a] for a in agents]
-            actions[b, t] = [act[a] for a in agents]
-            for key, name in (("individual", "individual_reward"),
-                              ("transformed", "transformed_reward"), ("catches", "catches")):
-                truth[key][b, t] = [info[a][name] for a in agents]
-            o = o2
-        q[b] = rew[agents[0]]
-    batch = TrajectoryBatch(obs=obs, actions=actions, episode_return=q, next_obs=next_obs)
-    mask = predator_prey_truth_mask(n, env.spec.n_prey, env.spec.n_landmarks,
-                                    env.config.time_feature)
-    return batch, GroundTruth(individual=truth["individual"], transformed=truth["transformed"],
-                              causal_mask=mask, catches=truth["catches"])

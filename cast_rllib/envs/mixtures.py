@@ -29,8 +29,6 @@ from __future__ import annotations
 
 import numpy as np
 
-PAPER_MIXTURES = (3, 6, 15)
-
 
 def rotate(r: np.ndarray, i: int) -> np.ndarray:
     """``concatenate([r[..., i:], r[..., :i]])`` along the last axis (agent axis)."""
