@@ -80,7 +80,9 @@ def _submit(cluster, name: str, storage: Path, **override) -> dict:
 def _runs(cluster, experiment: str):
     client = MlflowClient(cluster["MLFLOW_TRACKING_URI"])
     exp = client.get_experiment_by_name(experiment)
-    return client, ([] if exp is None else client.search_runs([exp.experiment_id]))
+    # the trial runs (the sweep's parent run, which nests them, has no trial_id)
+    return client, ([] if exp is None else client.search_runs(
+        [exp.experiment_id], filter_string="tags.trial_id != ''"))
 
 
 def test_submit_runs_the_sweep_on_both_nodes(cluster, tmp_path) -> None:
@@ -90,6 +92,9 @@ def test_submit_runs_the_sweep_on_both_nodes(cluster, tmp_path) -> None:
     assert len(runs) == 4
     assert len({r.data.tags["trial_id"] for r in runs}) == 4
     assert all(r.info.status == "FINISHED" for r in runs)
+    (parent,) = client.search_runs([runs[0].info.experiment_id],
+                                   filter_string="tags.sweep_parent = 'true'")
+    assert {r.data.tags["mlflow.parentRunId"] for r in runs} == {parent.info.run_id}
     nodes = {n for r in runs for n in r.data.tags["node_ids"].split(",")}
     assert len(nodes) == 2  # head and worker both ran trials
 

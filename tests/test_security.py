@@ -3,7 +3,6 @@ loopback refuses a client without the session's token (Linux: reads /proc)."""
 
 from __future__ import annotations
 
-import glob
 import os
 import socket
 import subprocess
@@ -15,6 +14,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from proc_sockets import LOOPBACK, listening_sockets, process_tree
 
 pytestmark = pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="needs Linux /proc")
 
@@ -33,48 +33,6 @@ DRIVER = textwrap.dedent("""
     print(ray.get_runtime_context().gcs_address, os.environ["RAY_AUTH_TOKEN_PATH"], flush=True)
     sys.stdin.readline()  # hold the session until the test is done
 """)
-
-
-def _process_tree(root: int) -> set[int]:
-    children: dict[int, list[int]] = {}
-    for stat in glob.glob("/proc/[0-9]*/stat"):
-        try:
-            ppid = int(Path(stat).read_text().rsplit(")", 1)[1].split()[1])
-        except (OSError, IndexError, ValueError):
-            continue
-        children.setdefault(ppid, []).append(int(stat.split("/")[2]))
-    tree, todo = set(), [root]
-    while todo:
-        pid = todo.pop()
-        tree.add(pid)
-        todo += children.get(pid, [])
-    return tree
-
-
-def _listening_sockets(pids: set[int]) -> list[tuple[str, str, int]]:
-    """(process name, local address, port) of every listening TCP socket of ``pids``."""
-    by_inode = {}
-    for family in ("tcp", "tcp6"):
-        for line in Path(f"/proc/net/{family}").read_text().splitlines()[1:]:
-            fields = line.split()
-            if fields[3] == "0A":  # LISTEN
-                address, port = fields[1].split(":")
-                by_inode[fields[9]] = (address, int(port, 16))
-    found = []
-    for pid in pids:
-        try:
-            name = Path(f"/proc/{pid}/comm").read_text().strip()
-            links = [os.readlink(fd) for fd in glob.glob(f"/proc/{pid}/fd/*")]
-        except OSError:
-            continue
-        for link in links:
-            inode = link[len("socket:["):-1] if link.startswith("socket:[") else None
-            if inode in by_inode:
-                found.append((name, *by_inode[inode]))
-    return found
-
-
-LOOPBACK = {"0100007F", "00000000000000000000000001000000"}  # 127.0.0.1, ::1 in /proc's hex
 
 
 def _host(address: str) -> str:
@@ -109,7 +67,7 @@ def test_local_ray_refuses_clients_without_the_session_token() -> None:
         token = Path(token_path).read_text().strip()
         assert oct(Path(token_path).stat().st_mode & 0o777) == "0o600"
         time.sleep(1.0)
-        sockets = _listening_sockets(_process_tree(driver.pid))
+        sockets = listening_sockets(process_tree(driver.pid))
         exposed = [s for s in sockets if s[1] not in LOOPBACK]
         assert exposed, "expected Ray 2.61's servers on all interfaces (see decision)"
         grpc = []
@@ -145,7 +103,7 @@ def test_a_killed_driver_leaves_no_ray_process_behind() -> None:
                               start_new_session=True)
     driver.stdout.readline()
     time.sleep(2.0)  # past the reaper's first look at the session
-    tree = {pid: start_time(pid) for pid in _process_tree(driver.pid) - {driver.pid}}
+    tree = {pid: start_time(pid) for pid in process_tree(driver.pid) - {driver.pid}}
     names = {Path(f"/proc/{pid}/comm").read_text().strip() for pid in tree}
     assert {"raylet", "gcs_server"} <= names and any("DashboardA" in n for n in names)
     os.kill(driver.pid, signal.SIGKILL)

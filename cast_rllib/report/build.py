@@ -1,9 +1,11 @@
 """``build_report``: the experiment's figures and tables, written to a folder and logged as
-artifacts of a ``report`` run in the same MLflow experiment.
+artifacts (folder ``report/``) of the sweep's parent run in the same MLflow experiment (of a
+new ``report`` run where the experiment has no parent run, e.g. a store from before them).
 
 Files: ``learning_curves.png`` (Fig. 3), ``spearman.md`` + ``spearman.csv`` (Table A1),
 ``causal_structure_N{n}.png`` (Fig. 4), ``ablation.png`` (Fig. A2, when the ablation methods
-are present) and ``summary.md`` (final returns, chosen signs, run counts). Missing data is
+are present), ``summary.md`` (final returns, chosen signs, run counts) and ``index.html`` (all
+of them on one self-contained page, with links to the runs in the MLflow UI). Missing data is
 never a crash: tables mark it "—", the learning-curve figures keep only the variants and N
 that have data.
 """
@@ -19,6 +21,7 @@ import numpy as np
 from cast_rllib.report.data import RETURN, choose_signs, load_runs, select_runs
 from cast_rllib.report.figures import (ABLATION_METHODS, N_VALUES, VARIANTS, causal_figure,
                                        curves_figure, spearman_table)
+from cast_rllib.report.html import DEFAULT_UI_BASE, write_index
 
 METHOD_ORDER = ("cast", "cast_l", "ca_t", "stas", "qmix", "coma", "sqddpg", "gt", "gt_trans",
                 "gt_team", "gt_rank", "episodic")
@@ -35,9 +38,10 @@ def _md_table(header: list[str], rows: list[list[str]]) -> str:
 
 
 def build_report(experiment: str, out_dir: str | Path, tracking_uri: str | None = None,
-                 workdir: str | Path = ".", log_to_mlflow: bool = True) -> dict[str, object]:
+                 workdir: str | Path = ".", log_to_mlflow: bool = True,
+                 ui_base: str = DEFAULT_UI_BASE) -> dict[str, object]:
     from cast_rllib.envs import PredatorPreyEnv
-    from cast_rllib.decomposition.synthetic import predator_prey_truth_mask
+    from cast_rllib.envs.episodes import predator_prey_truth_mask
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -70,18 +74,30 @@ def build_report(experiment: str, out_dir: str | Path, tracking_uri: str | None 
 
     for n in sorted({r.n_predators for r in runs}):
         env = PredatorPreyEnv(n_predators=n)
-        truth = predator_prey_truth_mask(n, env.spec.n_prey, env.spec.n_landmarks)
+        truth = predator_prey_truth_mask(env.spec)
         if causal_figure(runs, n, env.spec.predator_obs_labels(), truth,
                          out / f"causal_structure_N{n}.png"):
             files.append(f"causal_structure_N{n}.png")
 
     (out / "summary.md").write_text(_summary(experiment, selection, runs, methods, signs))
     files.append("summary.md")
+    files.append(write_index(out, experiment, _experiment_id(experiment, tracking_uri, workdir),
+                             files, all_runs, {r.run_id for r in runs}, ui_base))  # shows all
     if log_to_mlflow:
         _log_report_run(experiment, out, files, tracking_uri, workdir)
     return {"out_dir": str(out), "files": files, "runs": len(all_runs),
             "runs_used": len(selection.runs), "unfinished": selection.unfinished,
             "duplicates": selection.duplicates}
+
+
+def _experiment_id(experiment: str, tracking_uri: str | None, workdir: str | Path) -> str:
+    """The id of ``experiment`` (it exists: ``load_runs`` has read it)."""
+    from mlflow.tracking import MlflowClient
+
+    from cast_rllib.tracking import TrackingStore
+
+    uri = TrackingStore.resolve(tracking_uri, workdir).uri
+    return MlflowClient(uri).get_experiment_by_name(experiment).experiment_id
 
 
 def _summary(experiment, selection, runs, methods, signs) -> str:
@@ -111,11 +127,13 @@ def _log_report_run(experiment, out: Path, files, tracking_uri, workdir) -> None
     from mlflow.tracking import MlflowClient
 
     from cast_rllib.tracking import TrackingStore
+    from cast_rllib.tracking.parent import REPORT_DIR, report_run
 
     store = TrackingStore.resolve(tracking_uri, workdir)
     client = MlflowClient(store.uri)
     exp = client.get_experiment_by_name(experiment)
-    run = client.create_run(exp.experiment_id, run_name="report", tags={"report": "true"})
+    run_id, created = report_run(client, exp.experiment_id)  # the sweep's parent run
     for name in files:
-        client.log_artifact(run.info.run_id, str(out / name))
-    client.set_terminated(run.info.run_id, "FINISHED")
+        client.log_artifact(run_id, str(out / name), REPORT_DIR)
+    if created:
+        client.set_terminated(run_id, "FINISHED")

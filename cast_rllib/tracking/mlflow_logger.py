@@ -1,53 +1,55 @@
 """``MLflowTrialLogger``: one MLflow run per Tune trial, kept across retries and restores.
 
-Ray's stock ``MLflowLoggerCallback`` opens a second run when a trial is restored (notes §7).
+Ray 2.61's stock ``MLflowLoggerCallback`` opens a second run when a trial is restored.
 This callback looks the trial's run up by its ``trial_id`` tag and logs into it again, so a
-killed-and-resumed sweep still has exactly one run per trial. Metrics are logged with
-``step = training_iteration``; an iteration replayed after a restore is logged again and the
-later value is the valid one (the report keeps the last value per step).
-
-Result keys starting with ``artifacts/`` (e.g. the learned causal mask) are written as JSON
-artifacts of the run instead of metrics.
+killed-and-resumed sweep still has exactly one run per trial (:class:`TrackedRun`). Every
+trial run is named for its axes (``cast N=3 nonlinear seed 0 sign +1``) and nested under the
+sweep's parent run (``mlflow.parentRunId``); it gets the trial's resolved configuration
+(``resolve(trial.config)``: flat params and ``resolved_config.yaml``) and, when it ends, the
+location of its last checkpoint as the ``checkpoint`` tag.
 """
 
 from __future__ import annotations
 
-import json
-import time
+from collections.abc import Callable
 from typing import Any
 
 from ray.tune.experiment import Trial
 from ray.tune.logger import LoggerCallback
 
-METRIC_GROUPS = ("eval", "train", "decomposition", "perf")
-EXTRA_METRICS = ("training_iteration", "env_steps", "time_total_s")
-TAG_AXES = ("method", "n_predators", "variant", "seed", "sign")
+from cast_rllib.tracking.metadata import TAG_AXES
+from cast_rllib.tracking.parent import open_sweep_parent
+from cast_rllib.tracking.run import EXTRA_METRICS, METRIC_GROUPS, TrackedRun
+from cast_rllib.tracking.store import TrackingStore
 
-
-def flatten(prefix: str, value: Any, out: dict[str, str]) -> dict[str, str]:
-    if isinstance(value, dict):
-        for k, v in value.items():
-            flatten(f"{prefix}.{k}" if prefix else str(k), v, out)
-    else:
-        out[prefix] = json.dumps(value) if isinstance(value, (list, tuple)) else str(value)
-    return out
+__all__ = ["EXTRA_METRICS", "METRIC_GROUPS", "MLflowTrialLogger", "TAG_AXES"]
 
 
 class MLflowTrialLogger(LoggerCallback):
+    """Args:
+        tracking_uri, experiment_name, artifact_root: where the runs go (the experiment is
+            created with ``artifact_root`` if missing).
+        tags: tags of every trial run (and of the sweep's parent run).
+        resolve: trial config -> the resolved configuration logged as params (a module-level
+            function: Tune pickles this callback); None logs the trial config as given.
+    """
+
     def __init__(self, tracking_uri: str, experiment_name: str, artifact_root: str | None = None,
-                 tags: dict[str, str] | None = None) -> None:
+                 tags: dict[str, str] | None = None,
+                 resolve: Callable[[dict[str, Any]], dict[str, Any]] | None = None) -> None:
         self.tracking_uri = tracking_uri
         self.experiment_name = experiment_name
         self.artifact_root = artifact_root
         self.tags = dict(tags or {})
+        self.resolve = resolve
         self._client = None
         self._experiment_id: str | None = None
-        self._runs: dict[str, str] = {}
-        self._nodes: dict[str, list[str]] = {}  # run id -> node ids seen (tag "node_ids")
+        self._parent_id: str | None = None
+        self._runs: dict[str, TrackedRun] = {}
 
     def __getstate__(self) -> dict[str, Any]:  # Tune pickles callbacks with the run config
         state = dict(self.__dict__)
-        state["_client"], state["_runs"], state["_nodes"] = None, {}, {}
+        state.update(_client=None, _experiment_id=None, _parent_id=None, _runs={})
         return state
 
     # ------------------------------------------------------------------ setup
@@ -56,65 +58,41 @@ class MLflowTrialLogger(LoggerCallback):
         if self._client is None:
             from mlflow.tracking import MlflowClient
 
+            store = TrackingStore(self.tracking_uri, self.artifact_root)
             self._client = MlflowClient(self.tracking_uri)
-            exp = self._client.get_experiment_by_name(self.experiment_name)
-            self._experiment_id = (exp.experiment_id if exp is not None else
-                                   self._client.create_experiment(
-                                       self.experiment_name, artifact_location=self.artifact_root))
+            self._experiment_id = store.experiment_id(self._client, self.experiment_name)
+            self._parent_id = open_sweep_parent(self._client, self._experiment_id,
+                                                self.experiment_name, self.tags)
         return self._client
 
-    def run_id_for(self, trial: Trial) -> str:
-        if trial.trial_id in self._runs:
-            return self._runs[trial.trial_id]
-        client = self.client
-        found = client.search_runs([self._experiment_id],
-                                   filter_string=f"tags.trial_id = '{trial.trial_id}'")
-        if found:
-            run_id = found[0].info.run_id
-            client.update_run(run_id, status="RUNNING")
-        else:
-            axes = trial.config.get("trial", {})
-            tags = {**self.tags, "trial_id": trial.trial_id, "trial_name": str(trial),
-                    "sweep": self.experiment_name,
-                    **{k: str(axes[k]) for k in TAG_AXES if k in axes}}
-            run = client.create_run(self._experiment_id, run_name=str(trial), tags=tags)
-            run_id = run.info.run_id
-            params = flatten("", trial.config, {})
-            from mlflow.entities import Param
+    def run_for(self, trial: Trial) -> TrackedRun:
+        if trial.trial_id not in self._runs:
+            client = self.client
+            resolve = getattr(self, "resolve", None)  # absent in a callback pickled earlier
+            self._runs[trial.trial_id] = TrackedRun.open(
+                client, self._experiment_id, trial_id=trial.trial_id,
+                axes=trial.config.get("trial", {}),
+                resolved=resolve(trial.config) if resolve else trial.config,
+                tags={**self.tags, "trial_name": str(trial), "sweep": self.experiment_name},
+                parent_run_id=self._parent_id)
+        return self._runs[trial.trial_id]
 
-            items = [Param(k, v[:6000]) for k, v in sorted(params.items())]
-            for start in range(0, len(items), 100):
-                client.log_batch(run_id, params=items[start:start + 100])
-        self._runs[trial.trial_id] = run_id
-        return run_id
+    def run_id_for(self, trial: Trial) -> str:
+        return self.run_for(trial).run_id
 
     # -------------------------------------------------------------- callbacks
     def log_trial_start(self, trial: Trial) -> None:
-        self.run_id_for(trial)
+        self.run_for(trial)
 
     def log_trial_result(self, iteration: int, trial: Trial, result: dict) -> None:
-        from mlflow.entities import Metric
-
-        run_id = self.run_id_for(trial)
-        step = int(result.get("training_iteration", iteration))
-        now = int(time.time() * 1000)
-        metrics = []
-        for key, value in result.items():
-            if not isinstance(key, str):
-                continue
-            if key.startswith("artifacts/"):
-                self.client.log_dict(run_id, value, key.split("/", 1)[1] + ".json")
-                continue
-            if key.split("/", 1)[0] in METRIC_GROUPS or key in EXTRA_METRICS:
-                if isinstance(value, (int, float)) and not isinstance(value, bool):
-                    metrics.append(Metric(key, float(value), now, step))
-        if metrics:
-            self.client.log_batch(run_id, metrics=metrics)
-        node = result.get("node_id")
-        if node and node not in self._nodes.setdefault(run_id, []):
-            self._nodes[run_id].append(node)  # every node the trial ran on, in order
-            self.client.set_tag(run_id, "node_ids", ",".join(self._nodes[run_id]))
+        self.run_for(trial).log_result(result, int(result.get("training_iteration", iteration)))
 
     def log_trial_end(self, trial: Trial, failed: bool = False) -> None:
-        run_id = self.run_id_for(trial)
-        self.client.set_terminated(run_id, "FAILED" if failed else "FINISHED")
+        checkpoint = trial.checkpoint
+        self.run_for(trial).end("FAILED" if failed else "FINISHED",
+                                checkpoint=checkpoint.path if checkpoint is not None else None)
+
+    def on_experiment_end(self, trials: list[Trial], **info) -> None:
+        """Close the sweep's parent run: FAILED if a trial errored, else FINISHED."""
+        failed = any(t.status == Trial.ERROR for t in trials)
+        self.client.set_terminated(self._parent_id, "FAILED" if failed else "FINISHED")

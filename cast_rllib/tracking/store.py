@@ -13,7 +13,8 @@ DEFAULT_ARTIFACTS = "mlartifacts"
 
 @dataclass(frozen=True)
 class TrackingStore:
-    """An MLflow tracking URI plus the artifact root for experiments created there."""
+    """An MLflow tracking URI plus the artifact root for experiments created there (for an
+    sqlite file: ``mlartifacts/`` beside it; a server keeps its own)."""
 
     uri: str
     artifact_root: str | None = None
@@ -26,6 +27,9 @@ class TrackingStore:
                 raise ValueError(
                     f"MLflow tracking URI {uri!r}: MLflow 3.18 rejects plain file stores; use "
                     "sqlite:////abs/path/mlflow.db or an http(s):// tracking server")
+            if uri.startswith("sqlite:///"):  # artifacts next to the file, as by default
+                folder = Path(uri[len("sqlite:///"):]).resolve().parent
+                return cls(uri=uri, artifact_root=(folder / DEFAULT_ARTIFACTS).as_uri())
             return cls(uri=uri)
         root = Path(workdir).resolve()
         root.mkdir(parents=True, exist_ok=True)
@@ -47,7 +51,6 @@ class TrackingStore:
         except Exception as err:  # noqa: BLE001 - report any backend failure with the URI
             raise ValueError(f"MLflow store {self.uri!r} is not reachable: {err}") from None
 
-
     def check_writable(self) -> None:
         """Raise ``ValueError`` with the URI if runs could not be written there: an sqlite
         file in a folder that is missing or not writable, a server that does not answer."""
@@ -60,6 +63,14 @@ class TrackingStore:
                                  "missing or read-only)")
         elif self.uri.startswith(("http://", "https://")):
             _check_server(self.uri)
+
+    def experiment_id(self, client, name: str) -> str:
+        """The id of experiment ``name`` in this store, created (with ``artifact_root``) if
+        missing."""
+        exp = client.get_experiment_by_name(name)
+        if exp is not None:
+            return exp.experiment_id
+        return client.create_experiment(name, artifact_location=self.artifact_root)
 
     def trial_run_count(self, experiment: str) -> int:
         """Trial runs already tracked under ``experiment`` (0 if there is no such one)."""

@@ -8,8 +8,8 @@ from pathlib import Path
 from typing import Any
 
 from cast_rllib.ray_session import ensure_ray
-from cast_rllib.tracking import MLflowTrialLogger, TrackingStore, git_commit
-from cast_rllib.tune.schema import SweepConfig
+from cast_rllib.tracking import MLflowTrialLogger, TrackingStore, open_sweep_parent
+from cast_rllib.tune.schema import SweepConfig, describe_differences
 
 PROGRESS_METRICS = {"training_iteration": "iter", "eval/episode_return_mean": "eval return",
                     "decomposition/spearman_individual": "spearman"}
@@ -55,8 +55,10 @@ def run_sweep(sweep: SweepConfig, *, storage_path: str | Path = "cast_runs",
         tuner = tune.Tuner.restore(str(experiment_dir), trainable=trainable,
                                    resume_unfinished=True, resume_errored=True)
     else:
+        from cast_rllib.tune.resolved import resolved_config
+
         logger = MLflowTrialLogger(store.uri, sweep.name, store.artifact_root,
-                                   tags={"git_commit": git_commit(), "sweep_file": sweep.source})
+                                   tags={"sweep_file": sweep.source}, resolve=resolved_config)
         reporter = CLIReporter(metric_columns=PROGRESS_METRICS, parameter_columns=PROGRESS_PARAMS,
                                max_report_frequency=30)
         tuner = tune.Tuner(
@@ -74,12 +76,28 @@ def run_sweep(sweep: SweepConfig, *, storage_path: str | Path = "cast_runs",
         )
     if not resume:
         _write_meaning(sweep, experiment_dir)
-    results = tuner.fit()
+    client, parent = _open_parent(store, sweep)
+    try:
+        results = tuner.fit()  # the logger closes the parent run at the experiment's end
+    except BaseException as err:
+        client.set_terminated(parent, "KILLED" if isinstance(err, KeyboardInterrupt)
+                              else "FAILED")
+        raise
     errors = [str(r.error) for r in results if r.error]
     nodes = sorted({str(r.metrics.get("node_id")) for r in results
                     if r.metrics and r.metrics.get("node_id")})
     return {"experiment": sweep.name, "trials": len(results), "errors": errors,
-            "mlflow_uri": store.uri, "storage": str(experiment_dir), "node_ids": nodes}
+            "mlflow_uri": store.uri, "storage": str(experiment_dir), "node_ids": nodes,
+            "parent_run_id": parent}
+
+
+def _open_parent(store: TrackingStore, sweep: SweepConfig):
+    """``(client, run id)`` of the sweep's parent run (the same one after ``--resume``)."""
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(store.uri)
+    return client, open_sweep_parent(client, store.experiment_id(client, sweep.name),
+                                     sweep.name, {"sweep_file": sweep.source})
 
 
 def _local_cpus() -> float:
@@ -128,28 +146,8 @@ def _check_same_meaning(sweep: SweepConfig, experiment_dir: Path) -> None:
     if not path.exists():
         return  # a sweep started before this check existed
     saved, now = json.loads(path.read_text()), _meaning(sweep)
-    diffs = _diff(saved, now)
+    diffs = describe_differences(saved, now)
     if diffs:
         raise ValueError(f"--resume: {sweep.source} changed what the stored sweep's trials "
                          f"train: {'; '.join(diffs[:8])}. Resume with the original config, "
                          "or start a new sweep (another name)")
-
-
-def _diff(saved: Any, now: Any, where: str = "") -> list[str]:
-    if isinstance(saved, dict) and isinstance(now, dict):
-        out = []
-        for key in sorted(set(saved) | set(now), key=str):
-            if key not in now:
-                out.append(f"{where}{key} removed (was {saved[key]!r})")
-            elif key not in saved:
-                out.append(f"{where}{key} added ({now[key]!r})")
-            else:
-                out += _diff(saved[key], now[key], f"{where}{key}.")
-        return out
-    if saved != now:
-        label = where[:-1] if where.endswith(".") else where
-        if label == "trials":
-            return [f"grid: {len(saved)} trials stored, {len(now)} now"
-                    if len(saved) != len(now) else "grid: other trials"]
-        return [f"{label}: {saved!r} -> {now!r}"]
-    return []

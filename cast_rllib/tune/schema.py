@@ -39,6 +39,8 @@ AXES = ("method", "n_predators", "variant", "seed", "sign")
 AXIS_TYPES = {"method": str, "n_predators": int, "variant": str, "seed": int, "sign": int}
 DEFAULT_AXES = {"n_predators": [3], "variant": ["nonlinear"], "seed": [0], "sign": [1]}
 SIGNLESS = tuple(GROUND_TRUTH) + PASSTHROUGH + tuple(BASELINES)  # no learned reward sign
+# pass-through sections: what every trial of a sweep (and a ``cast-rllib train``) trains with
+SECTIONS = ("ppo", "redistribution", "baselines", "rllib", "env_config")
 
 
 class SweepConfigError(ValueError):
@@ -77,25 +79,27 @@ class SweepConfig:
 
     def trial_settings(self) -> dict[str, Any]:
         """The settings every trial shares (go into each trial's config)."""
-        return {"iterations": self.iterations, "ppo": self.ppo,
-                "redistribution": self.redistribution, "baselines": self.baselines,
-                "rllib": self.rllib,
-                "env_config": self.env_config}
+        return {"iterations": self.iterations, **{k: getattr(self, k) for k in SECTIONS}}
 
 
 def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> SweepConfig:
     """Load and validate a sweep YAML; ``overrides`` are merged over the file's top level."""
+    data = _merge(read_mapping(path, "sweep config"), overrides or {})
+    return parse_sweep(data, source=str(path))
+
+
+def read_mapping(path: str | Path, what: str) -> dict[str, Any]:
+    """The YAML file ``path`` as a mapping (:class:`SweepConfigError` naming the file else)."""
     path = Path(path)
     if not path.exists():
-        raise SweepConfigError(f"{path}: no such sweep config")
+        raise SweepConfigError(f"{path}: no such {what}")
     try:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as err:
         raise SweepConfigError(f"{path}: not valid YAML ({err})") from None
     if not isinstance(data, dict):
         raise SweepConfigError(f"{path}: the top level must be a mapping of keys")
-    data = _merge(data, overrides or {})
-    return parse_sweep(data, source=str(path))
+    return data
 
 
 def parse_sweep(data: dict[str, Any], source: str = "<dict>") -> SweepConfig:
@@ -136,7 +140,7 @@ def parse_sweep(data: dict[str, Any], source: str = "<dict>") -> SweepConfig:
     if "cpus_per_trial" in data and not (isinstance(data["cpus_per_trial"], (int, float))
                                          and data["cpus_per_trial"] > 0):
         raise SweepConfigError(f"{source}: 'cpus_per_trial' must be > 0")
-    for key in ("ppo", "redistribution", "baselines", "rllib", "env_config"):
+    for key in SECTIONS:
         if key in data and not isinstance(data[key], dict):
             raise SweepConfigError(f"{source}: {key!r} must be a mapping, got {data[key]!r}")
     config = SweepConfig(**data, source=source)
@@ -171,7 +175,8 @@ def _check_settings(config: SweepConfig) -> None:
     if owned:
         raise SweepConfigError(f"{config.source}: env_config sets {owned}, which the grid axes "
                                "(n_predators, variant, seed) or the harness (reward_mode: "
-                               "episodic) decide; set them in grid instead")
+                               "episodic) decide; set them in grid instead (cast-rllib train: "
+                               "the --n-predators, --variant, --seed flags)")
     from cast_rllib.algorithms.ppo import _settings
     from cast_rllib.algorithms.registry import check_baseline_settings
     from cast_rllib.connectors import RedistributionConfig
@@ -191,9 +196,7 @@ def _check_trials(config: SweepConfig) -> None:
     """Build every trial's algorithm config, and its reward model once per (method, N), as
     the trials will (no Ray needed), so that a nested typo (``redistribution.decomposer``, an
     ``rllib`` attribute, an env option) fails now, naming the trial."""
-    from cast_rllib.connectors import RedistributionConfig
-    from cast_rllib.connectors.methods import LEARNED
-    from cast_rllib.envs import PredatorPreyEnv
+    from cast_rllib.tune.resolved import build_decomposer
     from cast_rllib.tune.trainable import build_trial_config
 
     settings, seen = config.trial_settings(), set()
@@ -205,15 +208,7 @@ def _check_trials(config: SweepConfig) -> None:
         label = ", ".join(f"{k}={v}" for k, v in trial.items())
         try:
             build_trial_config({"trial": trial, "settings": settings})
-            if trial["method"] in LEARNED:
-                env = PredatorPreyEnv(**{**config.env_config, "n_predators": trial["n_predators"],
-                                         "variant": trial["variant"]})
-                agent = env.possible_agents[0]
-                options = RedistributionConfig.from_dict(
-                    {**config.redistribution, "method": trial["method"]}).decomposer_options()
-                LEARNED[trial["method"]](env.observation_space(agent).shape[0],
-                                         int(env.action_space(agent).n),
-                                         len(env.possible_agents), trial["seed"], options)
+            build_decomposer(trial, settings)
         except (ValueError, TypeError) as err:
             raise SweepConfigError(f"{config.source}: trial ({label}): {err}") from None
 
@@ -226,3 +221,25 @@ def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
         else:
             out[key] = value
     return out
+
+
+def describe_differences(saved: Any, now: Any, where: str = "") -> list[str]:
+    """Every difference of two nested settings, as ``"a.b: old -> new"`` (added / removed
+    keys named; a changed trial list counted)."""
+    if isinstance(saved, dict) and isinstance(now, dict):
+        out = []
+        for key in sorted(set(saved) | set(now), key=str):
+            if key not in now:
+                out.append(f"{where}{key} removed (was {saved[key]!r})")
+            elif key not in saved:
+                out.append(f"{where}{key} added ({now[key]!r})")
+            else:
+                out += describe_differences(saved[key], now[key], f"{where}{key}.")
+        return out
+    if saved != now:
+        label = where[:-1] if where.endswith(".") else where
+        if label == "trials":
+            return [f"grid: {len(saved)} trials stored, {len(now)} now"
+                    if len(saved) != len(now) else "grid: other trials"]
+        return [f"{label}: {saved!r} -> {now!r}"]
+    return []

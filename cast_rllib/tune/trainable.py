@@ -18,7 +18,7 @@ from ray.tune.execution.placement_groups import PlacementGroupFactory
 
 from cast_rllib.algorithms.registry import build_config
 from cast_rllib.connectors.background_fit import fit_worker_bundle
-from cast_rllib.training import flat_result
+from cast_rllib.training import causal_mask, flat_result
 
 
 def build_trial_config(config: dict[str, Any]):
@@ -51,14 +51,7 @@ class CASTTrainable(tune.Trainable):
         result.pop("iteration", None)
         result["env_steps"] = result.pop("env_steps") or 0
         result["node_id"] = ray.get_runtime_context().get_node_id()
-        connector = getattr(self.algo.learner_group._learner, "reward_redistribution", None)
-        decomposer = getattr(connector, "decomposer", None)
-        if decomposer is not None and hasattr(decomposer, "causal_mask"):
-            result["artifacts/causal_mask"] = {
-                "soft": decomposer.causal_mask(hard=False).tolist(),
-                "hard": decomposer.causal_mask(hard=True).tolist(),
-                "iteration": self.iteration + 1,
-            }
+        result["artifacts/causal_mask"] = causal_mask(self.algo, self.iteration + 1)
         return {k: v for k, v in result.items() if v is not None}
 
     def save_checkpoint(self, checkpoint_dir: str) -> None:
