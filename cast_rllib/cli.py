@@ -1,4 +1,6 @@
-"""``cast-rllib`` command line: ``train`` (one PPO run with reward redistribution), ``demo``."""
+"""``cast-rllib`` command line: ``train`` (one run), ``sweep`` / ``submit`` (a sweep YAML on
+Ray Tune, locally or as a Ray Job), ``report`` (figures and tables from MLflow), ``explain``
+(a trained reward model's credits and causal mask on its policy's episodes), ``demo``."""
 
 from __future__ import annotations
 
@@ -62,11 +64,14 @@ def _json_object(text: str | None, flag: str) -> dict | None:
 
 def _train(args: argparse.Namespace) -> int:
     from cast_rllib.training import TrainArgs, train
+    from cast_rllib.tune.train_config import load_train_sections
 
+    sections, source = load_train_sections(args.config, args.set or ())
     train(TrainArgs(n_predators=args.n_predators, variant=args.variant, method=args.method,
                     sign=args.sign, seed=args.seed, iterations=args.iterations,
                     checkpoint_dir=args.checkpoint_dir, checkpoint_every=args.checkpoint_every,
-                    resume=args.resume, output=args.output))
+                    resume=args.resume, output=args.output, **sections, config_source=source,
+                    mlflow_uri=args.mlflow_uri, experiment=args.experiment))
     return 0
 
 
@@ -94,63 +99,149 @@ def _submit(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     from cast_rllib.report import build_report
 
-    summary = build_report(args.experiment, args.out, tracking_uri=args.mlflow_uri)
+    summary = build_report(args.experiment, args.out, tracking_uri=args.mlflow_uri,
+                           ui_base=args.ui_base)
     print(json.dumps(summary))
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _explain(args: argparse.Namespace) -> int:
+    from cast_rllib.explain import run_explain
+
+    print(json.dumps(run_explain(args.checkpoint, args.episodes, args.out,
+                                 tracking_uri=args.mlflow_uri, run_id=args.run_id)))
+    return 0
+
+
+def _add_train(sub) -> None:
     from cast_rllib.algorithms.registry import experiment_methods
 
-    parser = argparse.ArgumentParser(prog="cast-rllib", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
     tr = sub.add_parser("train", help="train the predators with a method (PPO + reward "
-                        "decomposition, or a baseline)")
-    tr.add_argument("--n-predators", type=int, default=3)
-    tr.add_argument("--variant", choices=["linear", "nonlinear"], default="nonlinear")
-    tr.add_argument("--method", choices=experiment_methods(), default="cast")
-    tr.add_argument("--sign", type=int, choices=[1, -1], default=1)
-    tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--iterations", type=int, default=200)
-    tr.add_argument("--checkpoint-dir", default=None)
-    tr.add_argument("--checkpoint-every", type=int, default=10)
-    tr.add_argument("--resume", action="store_true", help="continue from --checkpoint-dir")
+                        "decomposition, or a baseline)",
+                        description="One training run. --config/--set give the sections of a "
+                        "sweep YAML (ppo, redistribution, baselines, rllib, env_config); the "
+                        "run's axes and budget are the flags (env_config may not set "
+                        "n_predators/variant/seed: an error names the flag to use).")
+    tr.add_argument("--n-predators", type=int, default=3, help="number of predators N "
+                    "(default 3; the paper: 3, 6, 15)")
+    tr.add_argument("--variant", choices=["linear", "nonlinear"], default="nonlinear",
+                    help="team reward: sum of the individual rewards, or the paper's "
+                    "nonlinear transform (default nonlinear)")
+    tr.add_argument("--method", choices=experiment_methods(), default="cast",
+                    help="reward decomposition under PPO, or a team baseline (default cast)")
+    tr.add_argument("--sign", type=int, choices=[1, -1], default=1,
+                    help="sign of a learned reward (paper 2.4: try both; +1 for the others)")
+    tr.add_argument("--seed", type=int, default=0, help="seed of env, torch/RLlib and the "
+                    "reward model (default 0)")
+    tr.add_argument("--iterations", type=int, default=200,
+                    help="training iterations in total, resumed ones included (2000 env "
+                    "steps each by default; default 200)")
+    tr.add_argument("--checkpoint-dir", default=None,
+                    help="save checkpoints here (every --checkpoint-every, at the end, on "
+                    "Ctrl-C)")
+    tr.add_argument("--checkpoint-every", type=int, default=10,
+                    help="iterations between checkpoints (default 10)")
+    tr.add_argument("--resume", action="store_true", help="continue from --checkpoint-dir "
+                    "(refused if the flags or config differ from the checkpoint's run)")
     tr.add_argument("--output", choices=["text", "json"], default="text",
                     help="json: one JSON object per iteration on stdout")
+    tr.add_argument("--config", default=None, metavar="FILE.yaml",
+                    help="YAML with any of the sweep sections ppo, redistribution, baselines, "
+                    "rllib, env_config (validated like a sweep)")
+    tr.add_argument("--set", action="append", default=None, metavar="SECTION.KEY=VALUE",
+                    help="override one key over --config, repeatable, VALUE as JSON or YAML "
+                    "(e.g. redistribution.fit_every=5, ppo.hidden=[128,128])")
+    tr.add_argument("--mlflow-uri", default=None,
+                    help="track the run in MLflow like a sweep trial (sqlite:////abs/mlflow.db "
+                    "or http://HOST:PORT; default: no tracking)")
+    tr.add_argument("--experiment", default="train",
+                    help="MLflow experiment of the run with --mlflow-uri (default train)")
     tr.set_defaults(func=_train)
+
+
+def _add_sweep_source(parser: argparse.ArgumentParser) -> None:
+    """The sweep YAML, its overrides and resume flag (``sweep`` and ``submit``)."""
+    parser.add_argument("config", help="sweep YAML, e.g. tune_configs/smoke.yaml")
+    parser.add_argument("--resume", action="store_true", help="finish an interrupted sweep")
+    parser.add_argument("--override", default=None,
+                        help="JSON object merged over the YAML's top level")
+
+
+def _add_sweep(sub) -> None:
     sw = sub.add_parser("sweep", help="run a sweep YAML on Ray Tune, tracked in MLflow")
-    sw.add_argument("config", help="e.g. tune_configs/smoke.yaml")
-    sw.add_argument("--address", default=None, help="join an existing Ray cluster")
+    _add_sweep_source(sw)
+    sw.add_argument("--address", default=None, help="join an existing Ray cluster "
+                    "(default: a local Ray sized to this machine)")
     sw.add_argument("--mlflow-uri", default=None,
                     help="tracking URI (default: sqlite file mlflow.db + mlartifacts/ here)")
-    sw.add_argument("--storage", default="cast_runs", help="Tune storage (checkpoints)")
-    sw.add_argument("--resume", action="store_true", help="finish an interrupted sweep")
-    sw.add_argument("--override", default=None, help="JSON merged over the YAML's top level")
+    sw.add_argument("--storage", default="cast_runs", help="Tune storage (checkpoints; "
+                    "default cast_runs)")
     sw.set_defaults(func=_sweep)
+
+
+def _add_submit(sub) -> None:
     sm = sub.add_parser("submit", help="run a sweep YAML on a Ray cluster as a Ray Job")
-    sm.add_argument("config", help="e.g. tune_configs/smoke.yaml")
+    _add_sweep_source(sm)
     sm.add_argument("--address", required=True,
                     help="the cluster's dashboard / Jobs API, e.g. http://127.0.0.1:8265")
     sm.add_argument("--mlflow-uri", default=None,
                     help="tracking server every node reaches (default: $MLFLOW_TRACKING_URI)")
     sm.add_argument("--storage", default="cast_runs",
                     help="Tune storage shared by all nodes (made absolute here)")
-    sm.add_argument("--resume", action="store_true", help="finish an interrupted sweep")
-    sm.add_argument("--override", default=None, help="JSON merged over the YAML's top level")
     sm.add_argument("--no-wait", action="store_true", help="submit and return the job id")
     sm.set_defaults(func=_submit)
+
+
+def _add_report(sub) -> None:
     rp = sub.add_parser("report", help="figures and tables of an experiment from MLflow")
-    rp.add_argument("--experiment", required=True)
-    rp.add_argument("--out", required=True)
-    rp.add_argument("--mlflow-uri", default=None)
+    rp.add_argument("--experiment", required=True, help="MLflow experiment (the sweep's name)")
+    rp.add_argument("--out", required=True, help="folder for the report's files")
+    rp.add_argument("--mlflow-uri", default=None,
+                    help="tracking URI (default: sqlite file mlflow.db + mlartifacts/ here)")
+    rp.add_argument("--ui-base", default="http://127.0.0.1:5000",
+                    help="MLflow UI address that index.html links runs to (default "
+                    "http://127.0.0.1:5000, where `mlflow ui` serves)")
     rp.set_defaults(func=_report)
+
+
+def _add_explain(sub) -> None:
+    ex = sub.add_parser("explain", help="a trained reward model's credits and causal mask on "
+                        "the trained policy's episodes (figures, CSV/JSON)")
+    ex.add_argument("checkpoint", help="a `train --checkpoint-dir` or a sweep trial's "
+                    "checkpoint_00000k folder (method cast, cast_l, ca_t or stas)")
+    ex.add_argument("--episodes", type=int, default=5,
+                    help="greedy episodes of the trained policy to explain (default 5)")
+    ex.add_argument("--out", required=True, help="folder for the figures and credit files")
+    ex.add_argument("--mlflow-uri", default=None,
+                    help="also log the files (under explain/) to the checkpoint's MLflow run "
+                    "in this store")
+    ex.add_argument("--run-id", default=None,
+                    help="the MLflow run to log to (default: found by the checkpoint's trial "
+                    "id)")
+    ex.set_defaults(func=_explain)
+
+
+def _add_demo(sub) -> None:
     demo = sub.add_parser("demo", help="roll out random predators and print a summary")
-    demo.add_argument("--n-predators", type=int, default=3)
-    demo.add_argument("--variant", choices=["linear", "nonlinear"], default="nonlinear")
-    demo.add_argument("--episodes", type=int, default=100)
-    demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--output", choices=["text", "json"], default="text")
+    demo.add_argument("--n-predators", type=int, default=3, help="number of predators")
+    demo.add_argument("--variant", choices=["linear", "nonlinear"], default="nonlinear",
+                      help="team reward variant")
+    demo.add_argument("--episodes", type=int, default=100, help="episodes to roll out")
+    demo.add_argument("--seed", type=int, default=0, help="seed of env and random actions")
+    demo.add_argument("--output", choices=["text", "json"], default="text",
+                      help="json: one JSON object with the summary")
     demo.set_defaults(func=_demo)
+
+
+# one function per subcommand, each adding its parser (a new subcommand: one more entry)
+SUBCOMMANDS = [_add_train, _add_sweep, _add_submit, _add_report, _add_explain, _add_demo]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="cast-rllib", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True, help="the subcommand")
+    for add in SUBCOMMANDS:
+        add(sub)
     return parser
 
 

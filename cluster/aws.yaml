@@ -37,15 +37,23 @@ head_node_type: head
 
 file_mounts:
   /home/ubuntu/cast-rllib: .   # run `ray up` from the repository root
+  # Ray's token: every node and every client must present it (cluster/README.md, "What
+  # listens"); make it once on your machine before `ray up`.
+  /home/ubuntu/.cast-rllib/ray_token: ~/.cast-rllib/ray_token
 
 setup_commands:
   - sudo apt-get update -y && sudo apt-get install -y python3-venv nfs-common
   - python3 -m venv ~/venv && ~/venv/bin/pip install -q -e ~/cast-rllib
   - echo 'source ~/venv/bin/activate' >> ~/.bashrc
+  - chmod 600 ~/.cast-rllib/ray_token
+  - >-
+    echo 'export RAY_AUTH_MODE=token RAY_AUTH_TOKEN_PATH=$HOME/.cast-rllib/ray_token'
+    >> ~/.bashrc
 
 head_start_ray_commands:
   - ~/venv/bin/ray stop
   - >-
+    RAY_AUTH_MODE=token RAY_AUTH_TOKEN_PATH=$HOME/.cast-rllib/ray_token
     ~/venv/bin/ray start --head --port=6379 --dashboard-host=127.0.0.1
     --autoscaling-config=~/ray_bootstrap_config.yaml --disable-usage-stats
   # MLflow for the cluster, on the head: sqlite + artifacts under ~/mlflow, on loopback only
@@ -58,4 +66,6 @@ head_start_ray_commands:
 
 worker_start_ray_commands:
   - ~/venv/bin/ray stop
-  - ~/venv/bin/ray start --address=$RAY_HEAD_IP:6379 --disable-usage-stats
+  - >-
+    RAY_AUTH_MODE=token RAY_AUTH_TOKEN_PATH=$HOME/.cast-rllib/ray_token
+    ~/venv/bin/ray start --address=$RAY_HEAD_IP:6379 --disable-usage-stats

@@ -70,6 +70,22 @@ def test_aws_config_passes_rays_cluster_schema() -> None:
         validate_config(prepare_config(bad))
 
 
+def test_aws_nodes_require_rays_token_and_mlflow_binds_loopback() -> None:
+    """Every `ray start` of aws.yaml runs with token auth on a token file mounted on every
+    node; the MLflow server binds 127.0.0.1 only."""
+    config = yaml.safe_load((CLUSTER / "aws.yaml").read_text())
+    token = "/home/ubuntu/.cast-rllib/ray_token"
+    assert token in config["file_mounts"]
+    commands = config["head_start_ray_commands"] + config["worker_start_ray_commands"]
+    starts = [c for c in commands if "ray start" in c]
+    assert len(starts) == 2
+    for command in starts:
+        assert command.startswith("RAY_AUTH_MODE=token RAY_AUTH_TOKEN_PATH=$HOME/.cast-rllib/"
+                                  "ray_token "), command
+    (mlflow,) = [c for c in commands if "mlflow server" in c]
+    assert "--host 127.0.0.1" in mlflow and "0.0.0.0" not in mlflow
+
+
 def test_kuberay_manifests_pass_their_schemas() -> None:
     kinds = []
     for name, doc in _documents():

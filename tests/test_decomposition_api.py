@@ -2,19 +2,23 @@
 
 from __future__ import annotations
 
+import ast
 import copy
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
+import cast_rllib.decomposition
 from cast_rllib.decomposition import (CASTConfig, CASTLinear, CASTModel, CATeam,
                                       RewardDecomposer, TrajectoryBatch)
 from cast_rllib.decomposition.metrics import (catch_attribution, causal_mask_auroc, return_r2,
                                               spearman)
-from cast_rllib.decomposition.synthetic import (collect_env_episodes, predator_prey_truth_mask,
-                                                synthetic_batch)
+from cast_rllib.decomposition.synthetic import synthetic_batch
+from cast_rllib.envs import PredatorPreyEnv
+from cast_rllib.envs.episodes import collect_env_episodes, predator_prey_truth_mask
 
 
 def _small(seed: int = 0, **kw):
@@ -70,6 +74,11 @@ def test_state_round_trip_and_continued_training(rt_normalisation: str) -> None:
     other = "rank_gauss" if rt_normalisation != "rank_gauss" else "standardise"
     with pytest.raises(ValueError, match="rt_normalisation"):
         _model(seed=1, rt_normalisation=other).load_state_dict(state)
+    old = copy.deepcopy(state)  # a state of the older format: latent_mean / latent_std
+    stats = old["phi_inv"].pop("latent_stats")
+    old["phi_inv"]["latent_mean"], old["phi_inv"]["latent_std"] = stats["phi_enc"]
+    with pytest.raises(ValueError, match="latent_stats.*older version"):
+        _model(seed=1, rt_normalisation=rt_normalisation).load_state_dict(old)
 
 
 def _assert_same_state(x, y) -> None:
@@ -246,6 +255,7 @@ def test_without_align_agents_the_latent_means_stay_unstandardised() -> None:
                                         "inv_restarts"),
                                        ({"mask_threshold": 2}, "mask_threshold"),
                                        ({"sparsity_lambda": -5}, "sparsity_lambda"),
+                                       ({"mask_lr": float("inf")}, "mask_lr"),
                                        ({"min_logvar": 3.0, "max_logvar": 1.0}, "min_logvar"),
                                        ({"lr_trans": float("inf")}, "lr_trans"),
                                        ({"lr_inv": "1e-3"}, "lr_inv"),
@@ -544,13 +554,31 @@ def test_env_loader_matches_env_truth() -> None:
     assert batch.obs.shape == (6, 25, 3, 16) and batch.next_obs.shape == (6, 25, 3, 16)
     np.testing.assert_allclose(batch.episode_return, truth.team.sum(axis=1), rtol=1e-5)
     np.testing.assert_array_equal(batch.obs[:, 1:], batch.next_obs[:, :-1])
-    mask = predator_prey_truth_mask(3, 1, 2)
+    mask = predator_prey_truth_mask(PredatorPreyEnv(n_predators=3).spec)
     assert mask.shape == (3, 16) and mask[:, 12:14].all() and mask.sum() == 6
     np.testing.assert_array_equal(truth.causal_mask, mask)
     lean, _ = collect_env_episodes(6, seed=0, n_predators=3, variant="nonlinear",
                                    keep_next_obs=False)
     assert lean.next_obs is None
     np.testing.assert_array_equal(lean.obs, batch.obs)
+
+
+def test_decomposition_imports_neither_the_env_nor_ray() -> None:
+    """The decomposition library is pure torch: no module of it imports ``cast_rllib.envs``
+    or Ray (read from the source, so a function-level import counts too)."""
+    package = Path(cast_rllib.decomposition.__file__).parent
+    bad = []
+    for path in sorted(package.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0:
+                names = [node.module or ""]
+            else:
+                continue
+            bad += [f"{path.name}:{node.lineno} {name}" for name in names
+                    if name == "ray" or name.startswith(("ray.", "cast_rllib.envs"))]
+    assert not bad, bad
 
 
 def test_decomposition_does_not_import_ray() -> None:
@@ -589,3 +617,27 @@ def test_catch_attribution_credits_the_catching_predator() -> None:
     mask = np.array([[True, False, True], [True, True, True]])  # step 1 of episode 0 padded
     assert catch_attribution(wrong, catches, mask) == 1.0
     assert np.isnan(catch_attribution(own, np.zeros_like(catches)))
+
+
+def test_only_cast_reports_a_learned_causal_mask() -> None:
+    """CAST-L and CA-T never train Phi_inv: their mask is an untrained init, not reported."""
+    batch, _ = _small()
+    for cls, learned in ((CASTModel, True), (CASTLinear, False), (CATeam, False)):
+        model = cls(CASTConfig(obs_dim=5, n_actions=5, n_agents=3, batch_size=32))
+        info = model.fit(batch, trans_steps=5, inv_steps=5)
+        assert model.learns_causal_mask is learned and ("mask_density" in info) is learned
+
+
+def test_mask_lr_steps_phi_cau_alone_at_its_own_rate() -> None:
+    """``mask_lr``: phi_cau in its own Adam group; the other Phi_inv weights train as before."""
+    batch, _ = _small()
+    slow, fast = _model(seed=2, mask_lr=None), _model(seed=2, mask_lr=0.05)
+    assert [g["lr"] for g in fast.phi_inv.opt.param_groups] == [5e-4, 0.05]
+    for m in (slow, fast):
+        m.fit(batch, trans_steps=10, inv_steps=20)
+    moved = [float((m.phi_inv.nets.phi_cau - 2.0).abs().max()) for m in (slow, fast)]
+    assert moved[0] <= 20 * 5e-4 * 1.2 and moved[1] > 10 * moved[0]  # Adam: ~lr per step
+    old = slow.state_dict()  # a model saved before mask_lr: one Adam group
+    with pytest.raises(ValueError, match="loads with mask_lr=None"):
+        _model(seed=2).load_state_dict(old)
+    _model(seed=2, mask_lr=None).load_state_dict(old)

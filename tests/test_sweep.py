@@ -40,19 +40,59 @@ def smoke_store(tmp_path_factory):
     return workdir, sweep, summary
 
 
-def test_smoke_sweep_tracks_every_trial(smoke_store) -> None:
+def _parent(client, experiment: str):
+    exp = client.get_experiment_by_name(experiment)
+    (parent,) = client.search_runs([exp.experiment_id],
+                                   filter_string="tags.sweep_parent = 'true'")
+    return parent
+
+
+def test_smoke_sweep_tracks_every_trial(smoke_store, tmp_path) -> None:
+    import ray
+    import yaml
+
+    from cast_rllib.algorithms.ppo import PPOSettings
+    from cast_rllib.connectors.learner import STATE_KEY
+    from cast_rllib.tracking import CONFIG_ARTIFACT, flat_params
+    from cast_rllib.tracking.metadata import MLFLOW_GIT_COMMIT, MLFLOW_PARENT_RUN_ID, plain
+    from cast_rllib.tune.resolved import resolved_config
+    from cast_rllib.tune.trainable import build_trial_config
+
     workdir, sweep, summary = smoke_store
     assert summary["trials"] == 4 and summary["errors"] == []
     client, runs = _runs(workdir, "smoke")
     assert len(runs) == 4
+    parent = _parent(client, "smoke")
+    assert parent.info.run_id == summary["parent_run_id"] and parent.info.status == "FINISHED"
+    assert parent.info.run_name == "smoke"
     seen = set()
     for run in runs:
         tags, params = run.data.tags, run.data.params
         assert run.info.status == "FINISHED"
-        for key in ("method", "n_predators", "variant", "seed", "sign", "git_commit"):
+        for key in ("method", "n_predators", "variant", "seed", "sign", MLFLOW_GIT_COMMIT):
             assert tags[key], key
-        assert params["trial.method"] == tags["method"]
-        assert params["settings.iterations"] == "2"
+        assert tags[MLFLOW_PARENT_RUN_ID] == parent.info.run_id  # nested under the sweep
+        assert tags["ray_version"] == ray.__version__ and tags["cast_rllib_version"]
+        assert run.info.run_name == (f"{tags['method']} N=3 nonlinear seed {tags['seed']} "
+                                     "sign +1")
+        # the resolved config, as the trial built it from its axes and the sweep's settings
+        trial = {"trial": {"method": tags["method"], "n_predators": 3, "variant": "nonlinear",
+                           "seed": int(tags["seed"]), "sign": 1},
+                 "settings": sweep.trial_settings()}
+        resolved = resolved_config(trial)
+        assert params == flat_params(resolved)
+        built = build_trial_config(trial)
+        assert params["ppo.train_batch_size"] == str(built.train_batch_size_per_learner) == "500"
+        assert params["ppo.lr"] == str(PPOSettings.lr) == str(built.lr)
+        assert params["run.iterations"] == "2" and params["run.method"] == tags["method"]
+        assert params["env_config.seed"] == tags["seed"] == str(built.env_config["seed"])
+        assert params["redistribution.fit_every"] == \
+            str(built.learner_config_dict[STATE_KEY]["fit_every"]) == "1"
+        config_file = client.download_artifacts(run.info.run_id, CONFIG_ARTIFACT,
+                                                 str(tmp_path / run.info.run_id))
+        assert yaml.safe_load(open(config_file)) == plain(resolved)
+        assert Path(tags["checkpoint"]).is_dir()
+        assert Path(tags["checkpoint"]).is_relative_to(workdir / "cast_runs" / "smoke")
         seen.add((tags["method"], tags["seed"]))
         for key in ("eval/episode_return_mean", "decomposition/spearman_individual",
                     "train/episode_return_mean", "perf/env_steps_per_second"):
@@ -61,6 +101,8 @@ def test_smoke_sweep_tracks_every_trial(smoke_store) -> None:
     assert seen == {("cast", "0"), ("cast", "1"), ("episodic", "0"), ("episodic", "1")}
     cast_run = next(r for r in runs if r.data.tags["method"] == "cast")
     assert "causal_mask.json" in [a.path for a in client.list_artifacts(cast_run.info.run_id)]
+    assert cast_run.data.params["decomposer.batch_size"] == "32"  # TINY's decomposer section
+    assert "decomposer.lr_trans" in cast_run.data.params  # a default, resolved
 
 
 def test_report_writes_every_file(smoke_store, tmp_path) -> None:
@@ -81,8 +123,11 @@ def test_report_writes_every_file(smoke_store, tmp_path) -> None:
     client, runs = _runs(workdir, "smoke")
     assert len(runs) == 4  # the report's own run is not a trial run
     exp = client.get_experiment_by_name("smoke")
+    parent = _parent(client, "smoke")
     report_runs = client.search_runs([exp.experiment_id], filter_string="tags.report = 'true'")
-    assert report_runs and client.list_artifacts(report_runs[0].info.run_id)
+    assert [r.info.run_id for r in report_runs] == [parent.info.run_id]  # no sibling run
+    logged = {a.path for a in client.list_artifacts(parent.info.run_id, "report")}
+    assert {f"report/{name}" for name in out["files"]} <= logged
 
 
 def test_report_errors_name_the_problem(tmp_path) -> None:
@@ -120,8 +165,11 @@ def test_sweep_survives_sigkill_and_resumes_without_duplicates(tmp_path) -> None
     client, runs = _runs(tmp_path, "resume")
     assert len(runs) == 4
     assert len({r.data.tags["trial_id"] for r in runs}) == 4
+    parent = _parent(client, "resume")  # found again on --resume: still one
+    assert parent.info.status == "FINISHED"
     for run in runs:
         assert run.info.status == "FINISHED"
+        assert run.data.tags["mlflow.parentRunId"] == parent.info.run_id
         steps = {m.step for m in client.get_metric_history(run.info.run_id, "training_iteration")}
         assert steps == {1, 2, 3}
 
@@ -255,3 +303,22 @@ def test_an_unwritable_mlflow_store_is_refused_before_ray_starts(tmp_path) -> No
         run_sweep(sweep, storage_path=tmp_path / "runs", workdir=tmp_path, verbose=0,
                   mlflow_uri=f"sqlite:///{tmp_path / 'no' / 'such' / 'mlflow.db'}")
     assert not (tmp_path / "runs").exists()
+
+
+def test_explain_a_sweep_trials_checkpoint_and_log_it_to_its_run(smoke_store, tmp_path) -> None:
+    from cast_rllib.cli import main
+
+    workdir, sweep, _ = smoke_store
+    client, runs = _runs(workdir, sweep.name)
+    run = next(r for r in runs if r.data.tags["method"] == "cast")
+    out = tmp_path / "explain"
+    uri = f"sqlite:///{workdir / 'mlflow.db'}"
+    assert main(["explain", run.data.tags["checkpoint"], "--episodes", "2", "--out", str(out),
+                 "--mlflow-uri", uri]) == 0
+    doc = json.loads((out / "credits.json").read_text())
+    assert doc["method"] == "cast" and len(doc["episodes"]) == 2
+    assert all(len(ep["credits"]) == ep["length"] == 25 for ep in doc["episodes"])
+    assert len(doc["soft_mask"]) == 3 and len(doc["soft_mask"][0]) == len(doc["obs_names"])
+    logged = {a.path for a in client.list_artifacts(run.info.run_id, "explain")}
+    assert {"explain/credits.json", "explain/credits.csv", "explain/episode_1.png",
+            "explain/causal_structure.png", "explain/hard_mask.csv"} <= logged

@@ -25,7 +25,9 @@ from typing import Any
 from cast_rllib.connectors.buffer import TrajectoryBuffer
 from cast_rllib.ray_session import ensure_ray
 
-START_TIMEOUT_SECONDS = 120.0  # how long a new worker may wait for its CPU before we give up
+# how long a new worker may take to get its CPU and start (importing torch on a machine whose
+# cores are all busy took over 120 s here) before we give up
+START_TIMEOUT_SECONDS = 600.0
 
 
 class _FitWorkerActor:
@@ -74,8 +76,9 @@ class FitWorker:
         if not ready:
             ray.kill(actor)
             raise RuntimeError(
-                f"the background reward-model fit needs {self.cpus:g} CPU that Ray could not "
-                f"give within {START_TIMEOUT_SECONDS:.0f} s (in a Tune trial, reserve it: "
+                f"the background reward-model fit needs {self.cpus:g} CPU, and its worker did not "
+                f"get it or did not start within {START_TIMEOUT_SECONDS:.0f} s (in a Tune "
+                "trial, reserve it: "
                 "the harness's algorithms and sweeps add it to their resource request; your own "
                 "trainable can add fit_worker_bundle()), or set redistribution.async_fit=False "
                 "to fit in the learner")

@@ -1,7 +1,7 @@
 """``RewardRedistribution``: a learner ``ConnectorV2`` that drives any ``RewardDecomposer``.
 
 Placed before RLlib's ``AddOneTsToEpisodesAndTruncate`` (so it sees the raw T-step episodes,
-and GAE later reads the rewritten rewards; ``rllib-2.61`` notes §1), on each learner update it
+and GAE reads the rewritten rewards; decision "connector-placement"), on each learner update it
 
 1. converts the iteration's complete episodes to a :class:`TrajectoryBatch` (observations,
    actions, next observations and the env's episodic return Q; **never the infos**) and
@@ -296,7 +296,7 @@ class RewardRedistribution(ConnectorV2):
             values["loss_trans"] = self.last_fit.get("loss_trans", float("nan"))
             values["loss_elbo"] = self.last_fit.get("loss_elbo", float("nan"))
             values["val_r2_trans"] = self.last_fit.get("val_r2_trans", float("nan"))
-        if self.decomposer is not None and hasattr(self.decomposer, "causal_mask"):
+        if getattr(self.decomposer, "learns_causal_mask", False):
             values["causal_mask_density"] = float(self.decomposer.causal_mask(hard=True)
                                                    .astype(bool).mean())
         for name, value in values.items():

@@ -11,14 +11,16 @@ return Q alone (Algorithm 1, lines 7-18):
    of ``r_tilde`` (Phi_trans output, gradients stopped) + KL(encoder || prior) + lambda sum C,
    with a reparameterised (sampled) latent.
 
-The reward used for policy learning is the encoder's posterior mean (Sec. 2.3: "the prediction
-of r_t^n from phi_enc is more informative"), identifiable up to a monotone transform (Prop. 2.1).
+The reward used for policy learning is the prior's mean ``phi_f(C^n * o_t^n, a_t^n)`` by default
+(``CASTConfig.reward_network = "phi_f"``, decision "reward-network"); ``"phi_enc"`` gives the
+encoder's posterior mean, the paper's choice (Sec. 2.3: "the prediction of r_t^n from phi_enc is
+more informative"). Either is identifiable up to a monotone transform (Prop. 2.1).
 
 Numerics (ours, see :class:`CASTConfig`): observations are standardised with running
 statistics; ``L_trans`` regresses ``(Q - b * #agent-steps) / std(Q)`` with ``b`` the running
 mean of Q per agent-step (so ``r_tilde = std(Q) * Phi_trans + b``); ``r_tilde`` is mapped per
-agent onto N(0, 1) through its quantiles for the iVAE's first updates, then standardised
-(``rt_normalisation``); a validation split of each fit's batch selects, label-free, the best
+agent onto N(0, 1) through its quantiles for the iVAE (``rt_normalisation = "rank_gauss"``,
+decision "rank-gauss"); a validation split of each fit's batch selects, label-free, the best
 Phi_trans (held-out ``L_trans``) and Phi_inv (held-out negative ELBO) seen during that fit.
 """
 
@@ -92,7 +94,8 @@ class CASTModel(DecomposerBase):
         if self.trains_inv and inv_steps > 0:
             info.update(self._fit_inv(batch, train_idx, val, inv_steps, frozen_rt))
         self.n_fits += 1
-        info["mask_density"] = float(self.causal_mask(hard=True).astype(bool).mean())
+        if self.learns_causal_mask:
+            info["mask_density"] = float(self.causal_mask(hard=True).astype(bool).mean())
         return info
 
     def transformed_rewards(self, batch: TrajectoryBatch) -> np.ndarray:
@@ -113,6 +116,12 @@ class CASTModel(DecomposerBase):
         needs_rt = network == "phi_enc"  # the prior reads no r_tilde: skip Phi_trans
         return self._map(batch, lambda inp: self.phi_inv.individual_rewards(
             inp, self._rt(inp) if needs_rt else None, network))
+
+    @property
+    def learns_causal_mask(self) -> bool:
+        """Whether the causal mask is learned (CAST; CAST-L and CA-T never train Phi_inv, so
+        theirs is its untrained init and is not reported)."""
+        return self.trains_inv
 
     def causal_mask(self, hard: bool = True) -> np.ndarray:
         """``C = sigmoid(phi_cau) [N, D]``; ``hard``: entries below the threshold are 0

@@ -37,13 +37,20 @@ class PhiInv:
             encoder_hidden=c.encoder_hidden, decoder_hidden=c.decoder_hidden,
             slope=c.leaky_relu_slope, mask_init_logit=c.mask_init_logit,
             decoder_logvar_init=c.decoder_logvar_init, feature_mask=feature_mask)
-        self.opt = torch.optim.Adam(self.nets.parameters(), lr=c.lr_inv)
+        self.opt = torch.optim.Adam(self._param_groups(), lr=c.lr_inv)
         self.normaliser = make_normaliser(normalisation, c.n_agents, c.rt_knots,
                                           c.rt_warmup_inv_updates)
         self.orientation = np.ones(c.n_agents)
         # per network: (mean, std) of its latent means on the fit data (align_agents)
         self.latent_stats = {net: (np.zeros(c.n_agents), np.ones(c.n_agents))
                              for net in LATENT_NETWORKS}
+
+    def _param_groups(self) -> list[dict[str, Any]]:
+        """Adam's parameter groups: phi_cau at ``mask_lr`` (when set), the rest at ``lr_inv``."""
+        if self.config.mask_lr is None:
+            return [{"params": list(self.nets.parameters())}]
+        rest = [p for name, p in self.nets.named_parameters() if name != "phi_cau"]
+        return [{"params": rest}, {"params": [self.nets.phi_cau], "lr": self.config.mask_lr}]
 
     # ---------------------------------------------------------------- Eq. 5
     def target(self, rt: torch.Tensor, inp: Inputs) -> torch.Tensor:
@@ -171,14 +178,17 @@ class PhiInv:
                 "latent_stats": copy.deepcopy(self.latent_stats)}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        if "latent_stats" not in state:
+            raise ValueError("this Phi_inv state has no 'latent_stats' (the per-network latent "
+                             "standardisation): it was saved by an older version, whose "
+                             "'latent_mean'/'latent_std' states are no longer loaded; refit it")
+        groups = len(state["opt"]["param_groups"])
+        if groups != len(self.opt.param_groups):
+            raise ValueError(f"this Phi_inv state's optimiser has {groups} parameter group(s), "
+                             f"this model's {len(self.opt.param_groups)}: a state saved before "
+                             "CASTConfig.mask_lr loads with mask_lr=None")
         self.nets.load_state_dict(state["nets"])
         self.opt.load_state_dict(state["opt"])
         self.normaliser.load_state_dict(state["normaliser"])
         self.orientation = np.array(state["orientation"])
-        if "latent_stats" in state:
-            self.latent_stats = copy.deepcopy(state["latent_stats"])
-        else:  # saved before phi_f's means were standardised too: theirs start neutral
-            n = self.config.n_agents
-            self.latent_stats = {"phi_enc": (np.array(state["latent_mean"]),
-                                             np.array(state["latent_std"])),
-                                 "phi_f": (np.zeros(n), np.ones(n))}
+        self.latent_stats = copy.deepcopy(state["latent_stats"])

@@ -155,6 +155,23 @@ class PredatorPreyEnv(ParallelEnv):
         ``CASTConfig.obs_vectors``."""
         return tuple((2 * k, 2 * k + 1) for k in range(self.spec.predator_obs_dim // 2))
 
+    def observation_names(self) -> list[str]:
+        """A name per dimension of a predator's observation (mpe2's layout, then the time
+        and agent-index features when on); ``cast-rllib explain`` labels its figures with
+        them."""
+        names = self.spec.predator_obs_labels()
+        names += ["time"] * int(self.config.time_feature)
+        return names + [f"id {i}" for i in range(self.config.n_predators)
+                        if self.config.agent_id_feature]
+
+    def reward_dimensions(self) -> np.ndarray:
+        """``bool [n_predators, obs_dim]``: the dims a predator's individual reward is computed
+        from, the prey's relative positions (a catch is a collision; Fig. 4's true
+        structure). For evaluation only: no reward model may read it."""
+        from cast_rllib.envs.episodes import predator_prey_truth_mask  # (it imports this module)
+
+        return predator_prey_truth_mask(self.spec, len(self.observation_names()))
+
     # ----------------------------------------------------------------- state
     def get_state(self) -> dict[str, np.ndarray]:
         """Copies of all positions/velocities, each of shape ``(k, 2)``."""

@@ -136,19 +136,59 @@ def causal_figure(runs: list[RunData], n: int, labels: list[str], truth: np.ndar
     masks = [m for m in masks if m.shape == truth.shape]
     if not masks:
         return False
-    mean = np.mean(masks, axis=0)
-    fig, ax = plt.subplots(figsize=(max(6, 0.35 * mean.shape[1]), 1 + 0.45 * mean.shape[0]))
-    im = ax.imshow(mean, cmap="viridis", vmin=0, vmax=1, aspect="auto")
-    for i, j in zip(*np.nonzero(truth)):
-        ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, edgecolor="red", lw=2))
+    mask_figure(np.mean(masks, axis=0), labels, truth, path,
+                f"learned mask C, N={n} ({len(masks)} runs)")
+    return True
+
+
+def mask_figure(mask: np.ndarray, labels: list[str], truth: np.ndarray | None, path: Path,
+                title: str) -> None:
+    """The soft causal mask ``C = sigmoid(phi_cau)`` (Eq. A42) as a heatmap, agents x named
+    observation dims; the true reward dims (``truth``, when known) outlined in red."""
+    fig, ax = plt.subplots(figsize=(max(6, 0.35 * mask.shape[1]), 1.2 + 0.45 * mask.shape[0]))
+    im = ax.imshow(mask, cmap="viridis", vmin=0, vmax=1, aspect="auto")
+    if truth is not None:
+        for i, j in zip(*np.nonzero(truth)):
+            ax.add_patch(plt.Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, edgecolor="red",
+                                       lw=2))
+        title += "; red: true reward dims"
     ax.set_xticks(range(len(labels)))
     ax.set_xticklabels(labels, rotation=90, fontsize=7)
-    ax.set_yticks(range(mean.shape[0]))
-    ax.set_yticklabels([f"predator {i}" for i in range(mean.shape[0])], fontsize=7)
-    ax.set_title(f"learned mask C, N={n} ({len(masks)} runs); red: true reward dims",
-                 fontsize=9)
+    ax.set_yticks(range(mask.shape[0]))
+    ax.set_yticklabels([f"agent {i}" for i in range(mask.shape[0])], fontsize=7)
+    ax.set_title(textwrap.fill(title, width=int(12 * max(6, 0.35 * mask.shape[1]))), fontsize=9)
     fig.colorbar(im, ax=ax)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
-    return True
+
+
+def credits_figure(credits: np.ndarray, truth: np.ndarray | None, catches: np.ndarray | None,
+                   agent_ids: list[str], episode_return: float, path: Path, title: str) -> None:
+    """One episode: each agent's redistributed reward over time ``[T, N]`` as a heatmap, the
+    steps where it caught a prey marked (x), beside the true individual rewards when the env
+    provides them (evaluation only)."""
+    panels = [("redistributed reward (what the policy learns from)", credits)]
+    if truth is not None:
+        panels.append(("true individual reward (evaluation only)", truth))
+    t, n = credits.shape
+    fig, axes = plt.subplots(1, len(panels), figsize=(max(5, 0.3 * t) * len(panels),
+                                                      1.6 + 0.5 * n), squeeze=False)
+    for ax, (name, values) in zip(axes[0], panels):
+        lim = float(np.nanmax(np.abs(values))) or 1.0
+        im = ax.imshow(values.T, cmap="coolwarm", vmin=-lim, vmax=lim, aspect="auto",
+                       interpolation="nearest")
+        if catches is not None:
+            steps, agents = np.nonzero(np.nan_to_num(catches) > 0)
+            ax.scatter(steps, agents, marker="x", color="black", s=30, label="catch")
+            if steps.size:
+                ax.legend(fontsize=7, loc="upper right")
+        ax.set_yticks(range(n))
+        ax.set_yticklabels(agent_ids, fontsize=7)
+        ax.set_xlabel("step t")
+        ax.set_title(name, fontsize=9)
+        fig.colorbar(im, ax=ax)
+    fig.suptitle(f"{title}: episodic return Q = {episode_return:.2f}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
