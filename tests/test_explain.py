@@ -74,3 +74,23 @@ def test_explain_refuses_what_it_cannot_explain(tmp_path) -> None:
             explain(algo, episodes=1)
     finally:
         algo.stop()
+
+
+@pytest.mark.parametrize("method", ["cast_l", "stas"])
+def test_explain_gives_credits_only_where_no_mask_is_learned(method, tmp_path) -> None:
+    redistribution = {**FAST_FIT, "decomposer": {"batch_size": 16}}
+    if method == "stas":  # STAS has its own update count
+        redistribution["decomposer"] = {"batch_size": 8, "steps": 2}
+    algo = tiny_config(method, seed=1, redistribution=redistribution).build_algo()
+    try:
+        for _ in range(2):
+            algo.train()
+        expl = explain(algo, episodes=2)
+        piece = algo.learner_group._learner.reward_redistribution
+        np.testing.assert_array_equal(expl.credits, piece.decomposer.redistribute(expl.batch))
+    finally:
+        algo.stop()
+    names = {p.name for p in write_explanation(expl, tmp_path)}
+    assert expl.soft_mask is None and "causal_structure.png" not in names
+    assert {"episode_1.png", "credits.json", "credits.csv"} <= names
+    assert json.loads((tmp_path / "credits.json").read_text())["method"] == method
