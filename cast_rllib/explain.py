@@ -220,12 +220,14 @@ def find_run_id(tracking_uri: str, checkpoint: str | Path) -> str | None:
     """The MLflow run of a checkpoint's run (by its ``trial_id`` tag), if any."""
     from mlflow.tracking import MlflowClient
 
+    from cast_rllib.tracking import find_trial_runs
+
     trial_id = trial_id_of(checkpoint)
     if trial_id is None:
         return None
     client = MlflowClient(tracking_uri)
-    runs = client.search_runs([e.experiment_id for e in client.search_experiments()],
-                              filter_string=f"tags.trial_id = '{trial_id}'", max_results=1)
+    runs = find_trial_runs(client, [e.experiment_id for e in client.search_experiments()],
+                           trial_id)
     return runs[0].info.run_id if runs else None
 
 

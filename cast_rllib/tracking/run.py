@@ -27,6 +27,12 @@ CONFIG_ARTIFACT = "resolved_config.yaml"
 CHECKPOINT_TAG = "checkpoint"
 
 
+def find_trial_runs(client, experiment_ids: list[str], trial_id: str) -> list:
+    """The run tagged ``trial_id`` in ``experiment_ids`` (a list of at most one)."""
+    return client.search_runs(experiment_ids, filter_string=f"tags.trial_id = '{trial_id}'",
+                              max_results=1)
+
+
 def metric_values(result: Mapping[str, Any]) -> dict[str, float]:
     """The result's numeric metric keys (the metric groups plus the iteration counters)."""
     out = {}
@@ -52,8 +58,7 @@ class TrackedRun:
              parent_run_id: str | None = None) -> "TrackedRun":
         """The run tagged ``trial_id`` in the experiment (set RUNNING again), else a new one
         with the name, tags and ``resolved`` config."""
-        found = client.search_runs([experiment_id], filter_string=f"tags.trial_id = '{trial_id}'",
-                                   max_results=1)
+        found = find_trial_runs(client, [experiment_id], trial_id)
         if found:
             run_id = found[0].info.run_id
             client.update_run(run_id, status="RUNNING")
