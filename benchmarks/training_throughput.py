@@ -11,16 +11,17 @@ Rows, per N (nonlinear episodic Predator-Prey), all in this one process, one aft
   ``bulk_train_batch=False``): the path before the batched one;
 * ``gt``: the same with the defaults (batched sampling, one-pass train batch, one torch
   thread);
-* ``cast``: the defaults with the CAST reward model (background fits every 10 iterations in
-  the fit worker, one torch thread); ``cast, fit 2 threads``: the same fits on two threads
+* ``cast``: the defaults with the CAST reward model (background fits every ``max(10, N)``
+  iterations in the fit worker, one torch thread); ``cast, fit 2 threads``: the same fits on two threads
   (they then share the trainer's core). ``--cast JSON`` overrides their redistribution
   settings.
 
 Every PPO row uses ``cast_ppo_config``'s defaults otherwise (80 envs per runner, minibatch 500
 x 3 epochs, 2000 env steps per iteration) and no evaluation. Each row: ``--warmup`` untimed
-iterations (past the first fit's swap at iteration 12: that fit, with its iVAE restarts, is
-paid once per trial), then ``--iterations`` timed ones (a multiple of ``fit_every``, so the
-cast row pays for its fits); the anchor runs fewer above N=3 (``--anchor-iterations``, after
+iterations (default: ``fit_every`` + 4, past the first fit's swap at iteration 2 +
+``fit_every``: that fit, with its iVAE restarts, is paid once per trial), then
+``--iterations`` timed ones (default: 2 x ``fit_every``, so the cast row pays for its fits;
+every row of an N runs the same counts); the anchor runs fewer above N=3 (``--anchor-iterations``, after
 one warm-up). Besides env steps/s, each row prints where an iteration's time goes (RLlib's
 timers: sampling, learner update, and inside the update the learner connector pipeline; the
 rest of the update is the minibatch loop). Every row runs ``--repeats`` times, the row order
@@ -28,7 +29,7 @@ reversed every other round (ABBA), so that a drift of the machine's speed during
 (~10-25 % between minutes on the 2-core VM) falls on every row alike; the figures pool the
 rounds (env steps over wall seconds).
 
-    python benchmarks/training_throughput.py [--n 3 6 15] [--iterations 20] [--warmup 14]
+    python benchmarks/training_throughput.py [--n 3 6 15] [--iterations K] [--warmup K]
         [--repeats 2] [--rows "mpe2 raw" anchor "gt stock" gt cast "cast, fit 2 threads"] [--cast JSON]
 """
 
@@ -46,6 +47,7 @@ from ray.rllib.env.multi_agent_env import MultiAgentEnv
 from ray.tune.registry import register_env
 
 from cast_rllib.algorithms import cast_ppo_config
+from cast_rllib.connectors.reward_redistribution import default_fit_every
 from cast_rllib.envs import preset_for
 
 
@@ -167,11 +169,13 @@ def measure(config: PPOConfig, iterations: int, warmup: int) -> dict[str, float]
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--n", type=int, nargs="+", default=[3, 6, 15])
-    ap.add_argument("--iterations", type=int, default=20,
-                    help="timed iterations (a multiple of fit_every = 10)")
-    ap.add_argument("--warmup", type=int, default=14,
-                    help="untimed iterations (past the first fit's swap at iteration 12: the "
-                    "first fit, with its iVAE restarts, is paid once per trial)")
+    ap.add_argument("--iterations", type=int, default=None,
+                    help="timed iterations (default: 2 x fit_every, fit_every = max(10, N) "
+                    "unless --cast sets it)")
+    ap.add_argument("--warmup", type=int, default=None,
+                    help="untimed iterations (default: fit_every + 4, past the first fit's swap "
+                    "at iteration 2 + fit_every: the first fit, with its iVAE restarts, is paid "
+                    "once per trial)")
     ap.add_argument("--cast", default="{}",
                     help="JSON of RedistributionConfig overrides for the cast rows")
     ap.add_argument("--anchor-iterations", type=int, default=3,
@@ -182,12 +186,18 @@ def main() -> None:
     ap.add_argument("--rows", nargs="+", default=["mpe2 raw", *ROWS],
                     help="rows to run (names as in the table)")
     args = ap.parse_args()
-    print(f"{args.repeats} x {args.iterations} timed iterations of 2000 env steps, each "
-          f"round after {args.warmup} warm-up ones; seconds are per timed iteration\n")
+    cast = json.loads(args.cast)
+    print(f"{args.repeats} rounds of timed iterations of 2000 env steps after warm-up ones; "
+          "seconds are per timed iteration\n")
     print("| N | row | env steps/s | x mpe2 raw | x gt | iteration s | sample s | learner s "
           "| of which connector s |\n|---|---|---|---|---|---|---|---|---|")
     names = [name for name in ROWS if name in args.rows]
     for n in args.n:
+        fit_every = cast.get("fit_every") or default_fit_every(n)
+        counts = (2 * fit_every if args.iterations is None else args.iterations,
+                  fit_every + 4 if args.warmup is None else args.warmup)
+        print(f"N={n}: {counts[0]} timed iterations after {counts[1]} warm-up ones "
+              f"(fit_every {fit_every})", flush=True)
         totals = {name: dict.fromkeys(("steps", "seconds", "iterations", "sample", "learn",
                                        "connector"), 0.0) for name in names}
         raw = []
@@ -195,10 +205,10 @@ def main() -> None:
             if "mpe2 raw" in args.rows:
                 raw.append(mpe2_raw(n))
             for name in names if rep % 2 == 0 else names[::-1]:
-                iterations, warmup = args.iterations, args.warmup
+                iterations, warmup = counts
                 if name == "anchor" and n > 3:
                     iterations, warmup = args.anchor_iterations, 1
-                m = measure(ROWS[name](n, json.loads(args.cast)), iterations, warmup)
+                m = measure(ROWS[name](n, cast), iterations, warmup)
                 for key, value in m.items():
                     totals[name][key] += value
         speeds: dict[str, float] = {}

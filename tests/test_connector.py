@@ -14,6 +14,7 @@ import pytest
 
 from cast_rllib.connectors import RewardRedistribution, register_method
 from cast_rllib.connectors.episodes import IncompleteEpisodeError, episodes_to_arrays
+from cast_rllib.connectors.reward_redistribution import default_fit_every
 from cast_rllib.decomposition import TrajectoryBatch
 from rllib_helpers import blocks, run_learner_pipeline, tiny_config
 
@@ -147,10 +148,10 @@ def test_gt_rank_is_a_frozen_per_agent_monotone_map_of_r() -> None:
         np.testing.assert_array_equal(a, b)
 
 
-def _episodes(n: int = 6, seed: int = 0):
+def _episodes(n: int = 6, seed: int = 0, n_predators: int = 3):
     from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
 
-    config = tiny_config("episodic", seed=seed)
+    config = tiny_config("episodic", seed=seed, n_predators=n_predators)
     runner = MultiAgentEnvRunner(config=config)
     episodes = runner.sample(num_episodes=n, random_actions=True)
     module = runner.module
@@ -202,6 +203,23 @@ def test_readiness_rule_keeps_q_until_a_fit_explains_it() -> None:
             assert not np.array_equal(rewards, env_rewards)
     unguarded = RewardRedistribution(config={**config, "ready_r2": None})
     assert not np.array_equal(_run_calls(unguarded, module, episodes, 1)[0], env_rewards)
+
+
+def test_default_cadence_is_max_10_n_iterations() -> None:
+    assert [default_fit_every(n) for n in (1, 3, 6, 10, 12, 15)] == [10, 10, 10, 10, 12, 15]
+    episodes, module = _episodes(2, n_predators=12)
+    piece = RewardRedistribution(config={"method": "known", "warmup_episodes": 1,
+                                         "async_fit": False})
+    fits = []
+    for _ in range(14):
+        piece(rl_module=module, batch={}, episodes=copy.deepcopy(episodes))
+        fits.append(piece.n_fits)
+    assert fits == [1] * 12 + [2, 2]  # at calls 1 and 13: every 12 iterations at N=12
+    explicit = RewardRedistribution(config={"method": "known", "warmup_episodes": 1,
+                                            "async_fit": False, "fit_every": 3})
+    for _ in range(4):
+        explicit(rl_module=module, batch={}, episodes=copy.deepcopy(episodes))
+    assert explicit.n_fits == 2 and explicit.fit_every == 3
 
 
 def test_fragments_are_refused() -> None:

@@ -6,9 +6,9 @@ and GAE reads the rewritten rewards; decision "connector-placement"), on each le
 1. converts the iteration's complete episodes to a :class:`TrajectoryBatch` (observations,
    actions, next observations and the env's episodic return Q; **never the infos**) and
    appends them to a bounded FIFO trajectory buffer (paper: ``Phi_m`` replay buffer);
-2. after ``warmup_episodes`` and then every ``fit_every`` iterations (Algorithm 1's M) fits the
-   decomposer on the buffer (``trans_steps`` + ``inv_steps`` updates on minibatches), by
-   default in a background worker whose fit is swapped in ``fit_every`` iterations later;
+2. after ``warmup_episodes`` and then every ``fit_every`` iterations (Algorithm 1's M; by
+   default ``max(10, N)``) fits the decomposer on the buffer (``trans_steps`` +
+   ``inv_steps`` updates on minibatches), by default in a background worker whose fit is swapped in ``fit_every`` iterations later;
 3. once a fitted model explains Q on held-out episodes (``ready_r2``, label-free), rewrites
    every agent's reward at steps ``0..T-1`` with ``sign * redistribute(batch)``; the
    artificial bootstrap step that PPO appends afterwards keeps reward 0. Until then, the
@@ -45,6 +45,16 @@ from cast_rllib.decomposition.rt_normalisation import RankGauss
 METRIC_PREFIX = "decomposition/"
 
 
+DEFAULT_FIT_EVERY = 10  # iterations between fits up to N = 10 agents (decision "fit-budget")
+
+
+def default_fit_every(n_agents: int) -> int:
+    """The default cadence: ``max(10, N)`` iterations. A fit's cost grows with the agents per
+    episode a little faster than a PPO iteration's, so at N=15 a fit outlasts 10 iterations
+    and the learner would wait for it at every swap (decision "fit-budget")."""
+    return max(DEFAULT_FIT_EVERY, int(n_agents))
+
+
 @dataclass
 class RedistributionConfig:
     """Options of :class:`RewardRedistribution` (paper values marked; the rest is ours)."""
@@ -54,7 +64,9 @@ class RedistributionConfig:
     # Paper: up to 2e6 trajectories. Ours: 10k episodes (~100 MB at N=3, 1.9 GB at N=15).
     buffer_size: int = 10_000
     warmup_episodes: int = 160  # paper I.4: 4e3 warm-up time steps = 160 episodes of 25
-    fit_every: int = 10  # iterations between fits (Algorithm 1's M; Table A3's value is lost)
+    # Iterations between fits (Algorithm 1's M; Table A3's value is lost). None: max(10, N),
+    # so that a fit (its cost grows with N) fits in the window; decision "fit-budget".
+    fit_every: int | None = None
     trans_steps: int = 50  # Table A3: Phi_trans train_batches
     inv_steps: int = 60  # Table A3: Phi_inv train_batches
     # Warm-up fit (ours; the paper's code base waits for a full buffer before PPO's first
@@ -102,7 +114,7 @@ class RedistributionConfig:
         if self.ready_r2 is not None and not -1.0 < float(self.ready_r2) <= 1.0:
             raise ValueError(f"ready_r2 must be None or in (-1, 1], got {self.ready_r2!r}")
         for name in ("buffer_size", "fit_every", "async_fit_threads"):
-            if int(getattr(self, name)) < 1:
+            if getattr(self, name) is not None and int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
         for name in ("warmup_trans_steps", "warmup_inv_steps"):
             if getattr(self, name) is not None and int(getattr(self, name)) < 0:
@@ -196,7 +208,17 @@ class RewardRedistribution(ConnectorV2):
     def _should_fit(self) -> bool:
         if self._pending is not None or len(self.buffer) < max(1, self.cfg.warmup_episodes):
             return False
-        return self.n_fits == 0 or self.since_fit >= self.cfg.fit_every
+        return self.n_fits == 0 or self.since_fit >= self.fit_every
+
+    @property
+    def fit_every(self) -> int:
+        """Iterations between fits: ``fit_every``, or by default :func:`default_fit_every` of
+        the episodes' number of agents."""
+        if self.cfg.fit_every is not None:
+            return int(self.cfg.fit_every)
+        if self._dims is None:
+            raise RuntimeError("fit_every=None needs the number of agents: no episodes seen yet")
+        return default_fit_every(self._dims[2])
 
     def _fit_steps(self) -> tuple[int, int]:
         """(Phi_trans, Phi_inv) updates of the next fit: the warm-up fit's for the first."""
@@ -219,7 +241,7 @@ class RewardRedistribution(ConnectorV2):
         if not self._worker.synced:
             self._worker.load(self.decomposer, self.buffer)
         self._pending = self._worker.fit(*self._fit_steps())
-        self._swap_at = self.iteration + self.cfg.fit_every
+        self._swap_at = self.iteration + self.fit_every
 
     def _pending_result(self) -> tuple[Any, dict[str, float], float]:
         if isinstance(self._pending, tuple):  # restored from a checkpoint
