@@ -3,12 +3,12 @@
 1. Fit throughput (trajectories/s) of Phi_trans and Phi_inv updates, N = 3/6/15 (env shapes).
 2. Synthetic nonlinear mixture: Spearman vs fitting steps, CAST vs CAST-L.
 3. Random-policy Predator-Prey episodes (uniform random predators; ``--prey random``, with 5x
-   the catches, or the env's default ``flee``), N = 3/6/15, linear and nonlinear, with and
-   without ``use_next_obs``: pooled |Spearman| on held-out episodes of CAST (latent r) and CAST-L
-   (Phi_trans's r_tilde) against the true individual reward, and the causal-mask AUROC; beside
-   them the |Spearman| of the *true* transformed reward g(r)_n (the most CAST-L can reach: a
-   perfect Phi_trans; CAST can reach 1). With ``--obs-vectors`` the N=15 row trains on a stream
-   of fresh episodes (benchmarks/streaming.py) instead of a fixed buffer.
+   the catches, or the env's default ``flee``), N = 3/6/15, linear and nonlinear: pooled
+   |Spearman| on held-out episodes of CAST (latent r) and CAST-L (Phi_trans's r_tilde) against
+   the true individual reward, and the causal-mask AUROC; beside them the |Spearman| of the
+   *true* transformed reward g(r)_n (the most CAST-L can reach: a perfect Phi_trans; CAST can
+   reach 1). With ``--obs-vectors`` the N=15 row trains on a stream of fresh episodes
+   (benchmarks/streaming.py) instead of a fixed buffer.
 4. N=3 nonlinear: Spearman vs number of training episodes.
 5. STAS beside CAST on the same data and budget (synthetic and N=3 env episodes), and the fit
    throughput ratio CAST / STAS.
@@ -49,12 +49,12 @@ def fit_throughput(n_agents: int, batch_size: int = 512, steps: int = 10) -> tup
                             rng.integers(0, 5, (b, 25, n_agents)),
                             rng.normal(size=b).astype(np.float32))
     model = CASTModel(CASTConfig(obs_dim=obs_dim, n_actions=5, n_agents=n_agents,
-                                 batch_size=batch_size, val_fraction=0.0, inv_restarts=1))
-    model.fit(batch, trans_steps=2, inv_steps=2)
+                                 val_fraction=0.0, inv_restarts=1))
+    model.fit(batch, trans_steps=2, inv_steps=2, batch_size=batch_size)
     t0 = time.perf_counter()
-    model.fit(batch, trans_steps=steps, inv_steps=0)
+    model.fit(batch, trans_steps=steps, inv_steps=0, batch_size=batch_size)
     t1 = time.perf_counter()
-    model.fit(batch, trans_steps=0, inv_steps=steps)
+    model.fit(batch, trans_steps=0, inv_steps=steps, batch_size=batch_size)
     t2 = time.perf_counter()
     return steps * batch_size / (t1 - t0), steps * batch_size / (t2 - t1)
 
@@ -77,24 +77,23 @@ def evaluate(model: CASTModel, test: TrajectoryBatch, truth) -> tuple[float, flo
     return cast, cast_f, cast_l, auroc, r2, "/".join(f"{v:+.2f}" for v in rho)
 
 
-def _cast(data: TrajectoryBatch, use_next_obs: bool, seed: int, batch_size: int,
-          options: dict) -> CASTModel:
+def _cast(data: TrajectoryBatch, seed: int, options: dict) -> CASTModel:
     return CASTModel(CASTConfig(obs_dim=data.obs_dim, n_actions=5, n_agents=data.n_agents,
-                                seed=seed, batch_size=batch_size, use_next_obs=use_next_obs,
-                                **options))
+                                seed=seed, **options))
 
 
 def fit_and_evaluate(train, test, truth, trans_steps: int, inv_steps: int, chunks: int = 4,
-                     use_next_obs: bool = False, seed: int = 0, batch_size: int = 128,
-                     options: dict | None = None, trace: Callable | None = None):
+                     seed: int = 0, batch_size: int = 128, options: dict | None = None,
+                     trace: Callable | None = None):
     """``chunks`` interleaved fits (Algorithm 1), then :func:`evaluate`'s columns and the fit
     seconds; ``trace(trans_done, inv_done, columns)`` is called after every fit but the last
     (``--trace``; its evaluation is not counted in the seconds)."""
-    model = _cast(train, use_next_obs, seed, batch_size, options or {})
+    model = _cast(train, seed, options or {})
     seconds = 0.0
     for k in range(1, chunks + 1):
         start = time.perf_counter()
-        model.fit(train, trans_steps=trans_steps // chunks, inv_steps=inv_steps // chunks)
+        model.fit(train, trans_steps=trans_steps // chunks, inv_steps=inv_steps // chunks,
+                  batch_size=batch_size)
         seconds += time.perf_counter() - start
         if trace is not None and k < chunks:
             trace(k * (trans_steps // chunks), k * (inv_steps // chunks),
@@ -111,7 +110,7 @@ def stream_fit_and_evaluate(spec: StreamSpec, test, truth, episodes: int, trans_
     done; held-out selection off), then the iVAE on ``inv_episodes`` fresh episodes in
     ``chunks`` fits (selection on). The seconds include waiting for rollouts."""
     options = options or {}
-    model = _cast(test, spec.next_obs, seed, batch_size, {**options, "val_fraction": 0.0})
+    model = _cast(test, seed, {**options, "val_fraction": 0.0})
     n_chunks = max(1, episodes // spec.chunk)
     start = time.perf_counter()
     per_chunk, extra = divmod(trans_steps, n_chunks)
@@ -119,11 +118,12 @@ def stream_fit_and_evaluate(spec: StreamSpec, test, truth, episodes: int, trans_
     for i in range(n_chunks):
         _, chunk = next(source)
         if per_chunk + (i < extra):
-            model.fit(chunk, trans_steps=per_chunk + (i < extra), inv_steps=0)
+            model.fit(chunk, trans_steps=per_chunk + (i < extra), inv_steps=0,
+                      batch_size=batch_size)
     source.close()
     staged, train = ivae_stage(model, spec, inv_episodes, options.get("select_every", 50))
     for _ in range(chunks):
-        staged.fit(train, trans_steps=0, inv_steps=inv_steps // chunks)
+        staged.fit(train, trans_steps=0, inv_steps=inv_steps // chunks, batch_size=batch_size)
     return (*evaluate(staged, test, truth), time.perf_counter() - start)
 
 
@@ -131,24 +131,24 @@ def stas_vs_cast(train, test, truth, updates: int, batch_size: int = 128) -> tup
     """(CAST rho, STAS rho, CAST traj/s, STAS traj/s) at ``updates`` updates each (CAST:
     ``updates`` Phi_trans + ``updates`` Phi_inv)."""
     d, n = train.obs_dim, train.n_agents
-    cast = CASTModel(CASTConfig(obs_dim=d, n_actions=5, n_agents=n, batch_size=batch_size))
-    stas = STASModel(STASConfig(obs_dim=d, n_actions=5, n_agents=n, batch_size=batch_size))
+    cast = CASTModel(CASTConfig(obs_dim=d, n_actions=5, n_agents=n))
+    stas = STASModel(STASConfig(obs_dim=d, n_actions=5, n_agents=n))
     t0 = time.perf_counter()
     for _ in range(4):
-        cast.fit(train, trans_steps=updates // 4, inv_steps=updates // 4)
+        cast.fit(train, trans_steps=updates // 4, inv_steps=updates // 4, batch_size=batch_size)
     t1 = time.perf_counter()
     for _ in range(4):
-        stas.fit(train, steps=updates // 4)
+        stas.fit(train, trans_steps=updates // 4, batch_size=batch_size)
     t2 = time.perf_counter()
     rho_c = abs(spearman(cast.individual_rewards(test), truth.individual, test.mask))
     rho_s = abs(spearman(stas.individual_rewards(test), truth.individual, test.mask))
     return rho_c, rho_s, 2 * updates * batch_size / (t1 - t0), updates * batch_size / (t2 - t1)
 
 
-def test_data(n: int, variant: str, prey: str, next_obs: bool = True):
+def test_data(n: int, variant: str, prey: str):
     """(test, test truth): the 500 held-out episodes of every section (seed 1)."""
     return collect_env_episodes(500, seed=1, n_predators=n, variant=variant, prey_policy=prey,
-                                keep_next_obs=next_obs)
+                                keep_next_obs=False)
 
 
 def with_obs_vectors(options: dict, n: int, wanted: bool) -> dict:
@@ -159,12 +159,11 @@ def with_obs_vectors(options: dict, n: int, wanted: bool) -> dict:
     return {**options, "obs_vectors": PredatorPreyEnv(n_predators=n).observation_vectors()}
 
 
-def env_data(episodes: int, n: int, variant: str, prey: str, next_obs: bool = True):
-    """(train, test, test truth): uniform-random predators, ``prey`` prey, seeds 0 / 1;
-    ``next_obs`` False leaves the next observations out (half the memory)."""
+def env_data(episodes: int, n: int, variant: str, prey: str):
+    """(train, test, test truth): uniform-random predators, ``prey`` prey, seeds 0 / 1."""
     train, _ = collect_env_episodes(episodes, seed=0, n_predators=n, variant=variant,
-                                    prey_policy=prey, keep_next_obs=next_obs)
-    return (train, *test_data(n, variant, prey, next_obs))
+                                    prey_policy=prey, keep_next_obs=False)
+    return (train, *test_data(n, variant, prey))
 
 
 def main() -> None:
@@ -175,13 +174,10 @@ def main() -> None:
     ap.add_argument("--agents", default="3,6,15", help="N values for sections 3-4")
     ap.add_argument("--variants", default="linear,nonlinear", help="variants for section 3")
     ap.add_argument("--decomposer", type=json.loads, default={},
-                    help='extra CASTConfig fields of sections 3-4, e.g. \'{"rt_normalisation": '
-                         '"rank_gauss_then_standardise", "inv_restarts": 1}\'')
+                    help='extra CASTConfig fields of sections 3-4, e.g. \'{"inv_restarts": 1}\'')
     ap.add_argument("--prey", default="random", choices=("random", "flee"),
                     help="prey policy of the env episodes of sections 3-5 (random: uniform, 5x "
                          "the catches of flee; flee: the env's default scripted prey)")
-    ap.add_argument("--next-obs", default="both", choices=("both", "on", "off"),
-                    help="use_next_obs settings of the section-3 rows")
     ap.add_argument("--budget", default=None, metavar="EPISODES/TRANS/INV",
                     type=lambda v: tuple(int(x) for x in v.split("/")),
                     help="replace the section-3 plan's training episodes and Phi_trans/Phi_inv "
@@ -211,10 +207,10 @@ def main() -> None:
               "|---|---|---|---|---|")
         train, _ = synthetic_batch(3000, horizon=10, mixture=nonlinear_mixture, seed=0)
         test, truth = synthetic_batch(500, horizon=10, mixture=nonlinear_mixture, seed=1)
-        model = CASTModel(CASTConfig(obs_dim=8, n_actions=5, n_agents=3, batch_size=128))
+        model = CASTModel(CASTConfig(obs_dim=8, n_actions=5, n_agents=3))
         done = 0
         for target in (100, 250, 500, 1000, 2000):
-            model.fit(train, trans_steps=target - done, inv_steps=target - done)
+            model.fit(train, trans_steps=target - done, inv_steps=target - done, batch_size=128)
             done = target
             cast, cast_f, cast_l, auroc, *_ = evaluate(model, test, truth)
             print(f"| {target} | {cast:.3f} | {cast_f:.3f} | {cast_l:.3f} | {auroc:.3f} |",
@@ -223,10 +219,10 @@ def main() -> None:
     if "3" in args.sections or "4" in args.sections:
         print(f"\n## 3. Random-policy Predator-Prey episodes, {args.prey} prey (held-out 500 "
               "episodes, batch 128)\n")
-        print("| N | variant | train episodes | updates trans/inv | next obs | CAST | CAST phi_f "
+        print("| N | variant | train episodes | updates trans/inv | CAST | CAST phi_f "
               "| CAST-L | true r_tilde | mask AUROC | Phi_trans R^2 | CAST per agent (signed) "
-              "| fit s |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-        # Budgets per N: decision "decomposition-benchmark-plan"; --next-obs both streams twice.
+              "| fit s |\n|---|---|---|---|---|---|---|---|---|---|---|---|")
+        # Budgets per N: decision "decomposition-benchmark-plan".
         plan = {3: (14000, 8000, 3000, 20), 6: (80000, 10000, 3000, 100), 15: (2000, 1000, 500, 20)}
         stream_plan = {15: (450000, 4500, 2000, 50)}  # with --obs-vectors
         wanted = {int(n) for n in args.agents.split(",")}
@@ -238,28 +234,25 @@ def main() -> None:
             if args.budget:
                 episodes, trans, inv = args.budget
             episodes, trans, inv = int(episodes * s), int(trans * s), int(inv * s)
-            wants_next = args.next_obs != "off" or "4" in args.sections
             for variant in args.variants.split(","):
                 if streamed:
-                    test, truth = test_data(n, variant, args.prey, wants_next)
+                    test, truth = test_data(n, variant, args.prey)
                 else:
-                    train, test, truth = env_data(episodes, n, variant, args.prey, wants_next)
-                settings = {"both": (False, True), "on": (True,), "off": (False,)}[args.next_obs]
+                    train, test, truth = env_data(episodes, n, variant, args.prey)
                 ceiling = abs(spearman(truth.transformed, truth.individual, test.mask))
-                for next_obs in settings:
-                    if "3" not in args.sections:
-                        continue
+                if "3" in args.sections:
                     options = with_obs_vectors({"select_every": select_every,
                                                 **args.decomposer}, n, args.obs_vectors)
+
                     def row(shown: str, updates: str, columns: tuple, secs: str) -> None:
                         cast, cast_f, cast_l, auroc, r2, agents = columns
-                        print(f"| {n} | {variant} | {shown} | {updates} | {next_obs} "
+                        print(f"| {n} | {variant} | {shown} | {updates} "
                               f"| {cast:.3f} | {cast_f:.3f} | {cast_l:.3f} | {ceiling:.3f} "
                               f"| {auroc:.3f} | {r2:.3f} | {agents} | {secs} |", flush=True)
 
                     if streamed:
                         *columns, secs = stream_fit_and_evaluate(
-                            StreamSpec(n, variant, STREAM_CHUNK, next_obs, args.prey), test,
+                            StreamSpec(n, variant, STREAM_CHUNK, args.prey), test,
                             truth, episodes, trans, inv, int(INV_EPISODES * s),
                             seed=args.seed, options=options)
                         shown = f"{episodes} + {int(INV_EPISODES * s)} (stream)"
@@ -268,17 +261,17 @@ def main() -> None:
                         trace = (lambda t, i, cols: row(shown, f"{t}/{i}", cols, "")
                                  ) if args.trace else None
                         *columns, secs = fit_and_evaluate(
-                            train, test, truth, trans, inv, use_next_obs=next_obs,
-                            seed=args.seed, options=options, trace=trace)
+                            train, test, truth, trans, inv, seed=args.seed, options=options,
+                            trace=trace)
                     row(shown, f"{trans}/{inv}", tuple(columns), f"{secs:.0f}")
                 if n == 3 and variant == "nonlinear" and "4" in args.sections:
-                    print("\n## 4. N=3 nonlinear, next obs: Spearman vs training episodes\n")
+                    print("\n## 4. N=3 nonlinear: Spearman vs training episodes\n")
                     print("| episodes | CAST | CAST-L | mask AUROC | CAST per agent |\n"
                           "|---|---|---|---|---|")
                     for k in (3000, 7000):
                         k = int(k * s)
                         cast, _, cast_l, auroc, _, agents, _ = fit_and_evaluate(
-                            train.select(np.arange(k)), test, truth, trans, inv, use_next_obs=True,
+                            train.select(np.arange(k)), test, truth, trans, inv,
                             options=args.decomposer)
                         print(f"| {k} | {cast:.3f} | {cast_l:.3f} | {auroc:.3f} | {agents} |",
                               flush=True)

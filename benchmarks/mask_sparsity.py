@@ -60,7 +60,7 @@ def main() -> None:
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
     train, test, truth = data(args.n, args.variant, episodes, cache)
-    base_cfg = dict(obs_dim=train.obs_dim, n_actions=5, n_agents=args.n, batch_size=128,
+    base_cfg = dict(obs_dim=train.obs_dim, n_actions=5, n_agents=args.n,
                     select_every=select_every)
     trans_path = cache / f"trans_{args.n}_{args.variant}_{episodes}_{trans}.pkl"
     if trans_path.exists():
@@ -68,7 +68,7 @@ def main() -> None:
     else:
         base = CASTModel(CASTConfig(**base_cfg))
         for _ in range(4):
-            base.fit(train, trans_steps=trans // 4, inv_steps=0)
+            base.fit(train, trans_steps=trans // 4, inv_steps=0, batch_size=128)
         trans_path.write_bytes(pickle.dumps(base))
     print(f"N={args.n} {args.variant}: {episodes} episodes, {trans} Phi_trans / {inv} iVAE "
           "updates, batch 128\n")
@@ -82,7 +82,7 @@ def main() -> None:
         torch.manual_seed(12345)
         model.phi_inv = model._new_phi_inv()  # the same fresh iVAE init for every setting
         for _ in range(4):
-            model.fit(train, trans_steps=0, inv_steps=inv // 4)
+            model.fit(train, trans_steps=0, inv_steps=inv // 4, batch_size=128)
         soft, hard = model.causal_mask(hard=False), model.causal_mask(hard=True).astype(bool)
         rho = [abs(spearman(model.individual_rewards(test, net), truth.individual, test.mask))
                for net in ("phi_f", "phi_enc")]

@@ -59,12 +59,11 @@ def fit_offline(n: int, variant: str, episodes: int, trans: int, inv: int, seed:
                                     prey_policy="flee", keep_next_obs=False)
     test, truth = collect_env_episodes(1000, seed=TEST_SEED, n_predators=n, variant=variant,
                                        prey_policy="flee", keep_next_obs=False)
-    model = CASTModel(CASTConfig(obs_dim=batch.obs_dim, n_actions=5, n_agents=n, seed=seed,
-                                 batch_size=batch_size))
+    model = CASTModel(CASTConfig(obs_dim=batch.obs_dim, n_actions=5, n_agents=n, seed=seed))
     stages = [(trans, 0), (0, min(200, inv))] + [(0, 700)] * max(0, (inv - 200) // 700)
     for ts, iv in stages:
         start = time.perf_counter()
-        info = model.fit(batch, trans_steps=ts, inv_steps=iv)
+        info = model.fit(batch, trans_steps=ts, inv_steps=iv, batch_size=batch_size)
         pred = model.redistribute(test)
         print(f"fit +{ts} trans +{iv} inv ({time.perf_counter() - start:.0f} s): held-out "
               f"R^2 {info.get('val_r2_trans', float('nan')):.3f}, Spearman "

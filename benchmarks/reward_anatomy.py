@@ -59,7 +59,7 @@ def load(path: str) -> CASTModel:
     """A CASTModel from a saved state (its own config: structural keys always agree)."""
     saved = torch.load(path, weights_only=False)
     state = saved.get("model", saved)
-    model = CASTModel(CASTConfig.from_dict(state["config"]))
+    model = CASTModel(CASTConfig.from_saved(state["config"]))
     model.load_state_dict(state)
     return model
 
@@ -73,8 +73,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     models = [load(path) for path in args.states]
-    test, truth = test_data(args.agents, args.variant, "random",
-                            next_obs=any(m.config.use_next_obs for m in models))
+    test, truth = test_data(args.agents, args.variant, "random")
     share, r2_catch, r2_rest = q_variance_split(test, truth)
     print(f"N={args.agents} {args.variant}, 500 held-out random-policy episodes\n\n"
           "| steps with a catch | R^2 of Q by their g(r) sum | R^2 of Q by the other steps' |\n"

@@ -29,12 +29,11 @@ INV_SEED = 5000  # the iVAE stage's fresh episodes (test episodes: seed 1)
 @dataclasses.dataclass(frozen=True)
 class StreamSpec:
     """What every chunk of a stream is: ``chunk`` episodes of ``agents`` uniform-random
-    predators against a ``prey`` prey, with next observations if ``next_obs``."""
+    predators against a ``prey`` prey."""
 
     agents: int
     variant: str
     chunk: int
-    next_obs: bool = False
     prey: str = "random"
     producers: int = 1  # rollout processes
 
@@ -59,7 +58,7 @@ def _rollouts(spec: StreamSpec, indices: range, queue, parent: int) -> None:
     for k in indices:
         batch, _ = collect_env_episodes(spec.chunk, seed=STREAM_SEED + k,
                                         n_predators=spec.agents, variant=spec.variant,
-                                        prey_policy=spec.prey, keep_next_obs=spec.next_obs)
+                                        prey_policy=spec.prey, keep_next_obs=False)
         queue.put((k, batch))
 
 
@@ -93,5 +92,5 @@ def ivae_stage(model: CASTModel, spec: StreamSpec, episodes: int, select_every: 
     staged.load_state_dict(model.state_dict())
     train, _ = collect_env_episodes(episodes, seed=INV_SEED, n_predators=spec.agents,
                                     variant=spec.variant, prey_policy=spec.prey,
-                                    keep_next_obs=spec.next_obs)
+                                    keep_next_obs=False)
     return staged, train

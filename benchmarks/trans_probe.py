@@ -43,8 +43,7 @@ from streaming import StreamSpec, ivae_stage, stream
 
 def _spec(args) -> StreamSpec:
     """The probe's fresh episodes: ``--stream``-episode chunks of random-policy episodes."""
-    return StreamSpec(args.agents, args.variant, args.stream, args.next_obs,
-                      producers=args.producers)
+    return StreamSpec(args.agents, args.variant, args.stream, producers=args.producers)
 
 
 def _save(path: str, model: CASTModel, next_chunk: int, episodes: int) -> None:
@@ -79,7 +78,7 @@ def trans_curve(model: CASTModel, args, train, test, truth) -> None:
                                        train.mask))
         else:
             episodes = args.episodes
-        model.fit(train, trans_steps=args.every, inv_steps=0)
+        model.fit(train, trans_steps=args.every, inv_steps=0, batch_size=args.batch_size)
         done += args.every
         if done % rows_every:
             continue
@@ -104,7 +103,7 @@ def inv_stage(model: CASTModel, args, test, truth) -> None:
           "| CAST per agent (signed) | s |\n|---|---|---|---|---|---|---|---|")
     start = time.perf_counter()
     for k in range(1, args.inv_fits + 1):
-        staged.fit(train, trans_steps=0, inv_steps=args.inv_updates)
+        staged.fit(train, trans_steps=0, inv_steps=args.inv_updates, batch_size=args.batch_size)
         cast, cast_f, cast_l, auroc, r2, agents = evaluate(staged, test, truth)
         print(f"| {k} | {cast:.3f} | {cast_f:.3f} | {cast_l:.3f} | {auroc:.3f} | {r2:.3f} "
               f"| {agents} | {time.perf_counter() - start:.0f} |", flush=True)
@@ -133,16 +132,14 @@ def main() -> None:
                     help="add the observation's 2-D vectors to the config")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    args.next_obs = bool(args.config.get("use_next_obs", False))
     if args.stream:
         train = None
-        test, truth = test_data(args.agents, args.variant, "random", args.next_obs)
+        test, truth = test_data(args.agents, args.variant, "random")
     else:
-        train, test, truth = env_data(args.episodes, args.agents, args.variant, "random",
-                                      args.next_obs)
+        train, test, truth = env_data(args.episodes, args.agents, args.variant, "random")
     config = with_obs_vectors(args.config, args.agents, args.obs_vectors)
     model = CASTModel(CASTConfig(obs_dim=test.obs_dim, n_actions=5, n_agents=args.agents,
-                                 batch_size=args.batch_size, **config))
+                                 **config))
     source = (f"stream of {args.stream}-episode chunks" if args.stream
               else f"{args.episodes} episodes")
     vectors = ", obs vectors" if args.obs_vectors else ""

@@ -19,6 +19,26 @@ def check_keys(cls: type, values: Mapping[str, Any], label: str) -> None:
         raise ValueError(f"unknown {label}(s) {unknown}; allowed: {allowed}")
 
 
+ANY = object()  # in a ``removed`` table: the field never took effect (any saved value loads)
+
+
+def without_removed(values: Mapping[str, Any], removed: Mapping[str, tuple[Any, str]],
+                    label: str, saved: bool = False) -> dict[str, Any]:
+    """``values`` without the fields ``removed`` from ``label`` (name -> (the value it is now
+    fixed at, or ``ANY``; where the setting is now)). A new config sets none of them; a saved
+    one (``saved``: the migration of an earlier version's state) loads where each holds its
+    fixed value. Anything else raises ``ValueError`` naming the setting."""
+    out = dict(values)
+    for name in sorted(set(out) & set(removed)):
+        value, (fixed, where) = out.pop(name), removed[name]
+        if saved and (fixed is ANY or value == fixed):
+            continue
+        raise ValueError(f"this state was saved with {label}.{name}={value!r}, a setting this "
+                         f"version no longer has ({where})" if saved else
+                         f"{label} has no {name!r} any more: {where}")
+    return out
+
+
 def check_field_types(instance: Any, label: str) -> None:
     """Raise ``ValueError`` naming the first field of the dataclass ``instance`` whose value
     does not have its annotated type. Checked: ``int`` (not ``bool``), ``float`` (an ``int``

@@ -24,7 +24,6 @@ SLOW_TESTS = {
     "test_heldout_r2_of_q_tells_an_explained_return_from_noise",
     "test_same_seed_same_outputs_and_different_seed_differs",
     "test_inv_restarts_keep_the_lowest_heldout_elbo_in_the_first_fit_only",
-    "test_scheduled_map_is_rank_gauss_then_standardised",
     "test_mask_lr_steps_phi_cau_alone_at_its_own_rate",
 }
 # A test whose own code builds an algorithm or starts Ray is slow wherever it is.

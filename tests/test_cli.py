@@ -25,8 +25,7 @@ ppo: {train_batch_size: 200, minibatch_size: 100, num_epochs: 1, num_envs_per_en
       evaluation_interval: 1, evaluation_episodes: 2}
 redistribution: {warmup_episodes: 8, fit_every: 4, trans_steps: 2, inv_steps: 2}
 """
-FAST_SETS = ["--set", "redistribution.fit_every=1", "--set",
-             "redistribution.decomposer.batch_size=16"]
+FAST_SETS = ["--set", "redistribution.fit_every=1", "--set", "redistribution.fit_batch_size=16"]
 
 
 def test_train_config_set_mlflow_checkpoint_and_resume(tmp_path, capsys) -> None:
@@ -76,7 +75,8 @@ def test_train_config_set_mlflow_checkpoint_and_resume(tmp_path, capsys) -> None
     params = run.data.params
     assert params["ppo.train_batch_size"] == "200" and params["ppo.lr"] == "0.0001"
     assert params["redistribution.fit_every"] == "1" and params["redistribution.trans_steps"] == "2"
-    assert params["decomposer.batch_size"] == "16" and params["decomposer.lr_trans"] == "0.001"
+    assert params["redistribution.fit_batch_size"] == "16"
+    assert params["decomposer.lr_trans"] == "0.001"
     assert params["env_config.seed"] == "0" and params["env_config.prey_policy"] == "flee"
     history = client.get_metric_history(run.info.run_id, "eval/episode_return_mean")
     assert sorted(m.step for m in history) == [1, 2, 3, 4]
@@ -84,8 +84,8 @@ def test_train_config_set_mlflow_checkpoint_and_resume(tmp_path, capsys) -> None
     assert artifacts == {CONFIG_ARTIFACT, "causal_mask.json"}
     resolved = yaml.safe_load(open(client.download_artifacts(run.info.run_id, CONFIG_ARTIFACT,
                                                              str(tmp_path))))
-    assert resolved["redistribution"]["decomposer"] == {"batch_size": 16}
-    assert resolved["decomposer"]["batch_size"] == 16 and resolved["run"]["method"] == "cast"
+    assert resolved["redistribution"]["fit_batch_size"] == 16
+    assert "batch_size" not in resolved["decomposer"] and resolved["run"]["method"] == "cast"
 
     # explain: the train checkpoint's credits, logged to the run found by its trial id
     out = tmp_path / "explain"

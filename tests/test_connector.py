@@ -163,7 +163,7 @@ def test_reward_model_never_reads_infos() -> None:
     episodes, module = _episodes(40)
     piece = RewardRedistribution(config={"method": "cast", "warmup_episodes": 1, "fit_every": 1,
                                          "trans_steps": 3, "inv_steps": 3, "async_fit": False,
-                                         "decomposer": {"batch_size": 16}})
+                                         "fit_batch_size": 16})
     twin = copy.deepcopy(piece)
     poisoned = copy.deepcopy(episodes)
     for ep in poisoned:
@@ -235,7 +235,7 @@ def test_fragments_are_refused() -> None:
 def test_connector_state_round_trip() -> None:
     episodes, module = _episodes(30)
     cfg = {"method": "cast", "warmup_episodes": 1, "trans_steps": 4, "inv_steps": 4,
-           "decomposer": {"batch_size": 16}}
+           "fit_batch_size": 16}
     piece = RewardRedistribution(config=cfg)
     piece(rl_module=module, batch={}, episodes=copy.deepcopy(episodes))
     clone = RewardRedistribution(config=cfg)
@@ -263,7 +263,7 @@ def test_bad_config_raises(kwargs, match) -> None:
 
 
 ASYNC = {"method": "cast", "warmup_episodes": 1, "fit_every": 2, "trans_steps": 3,
-         "inv_steps": 3, "async_fit": True, "decomposer": {"batch_size": 16}}
+         "inv_steps": 3, "async_fit": True, "fit_batch_size": 16}
 
 
 def _rewards(episodes) -> np.ndarray:
@@ -349,21 +349,21 @@ def test_background_fit_equals_an_in_process_fit() -> None:
     from cast_rllib.decomposition.synthetic import synthetic_batch
 
     batch, _ = synthetic_batch(64, horizon=4, n_agents=3, obs_dim=5, seed=0)
-    model = CASTModel(CASTConfig(obs_dim=5, n_actions=5, n_agents=3, batch_size=16))
+    model = CASTModel(CASTConfig(obs_dim=5, n_actions=5, n_agents=3))
     buffer = TrajectoryBuffer(50)
     buffer.add(batch.select(np.arange(40)))
     worker = FitWorker()
     try:
         worker.load(model, buffer)
         worker.add(batch.select(np.arange(40, 64)))  # the replica turns over like the buffer
-        fitted, info, seconds = fit_result(worker.fit(3, 3))
+        fitted, info, seconds = fit_result(worker.fit(3, 3, 16))
     finally:
         worker.close()
     buffer.add(batch.select(np.arange(40, 64)))
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # the worker's setting (async_fit_threads)
     try:
-        expected = model.fit(buffer.as_batch(), trans_steps=3, inv_steps=3)
+        expected = model.fit(buffer.as_batch(), trans_steps=3, inv_steps=3, batch_size=16)
     finally:
         torch.set_num_threads(threads)
     assert info == expected and seconds > 0
@@ -417,17 +417,29 @@ def test_fit_worker_exits_when_its_parent_is_killed() -> None:
     assert not alive, f"fit worker {worker} outlived its killed parent {parent.pid}"
 
 
-def test_use_next_obs_in_the_connector() -> None:
-    """``decomposer: {use_next_obs: true}``: the connector's batches carry o_{t+1} (the obs
-    shifted by one step, the final observation last) and the model fits and rewrites with it."""
+def test_the_connectors_batches_carry_the_next_observation() -> None:
+    """The batches carry o_{t+1} (the obs shifted by one step, the final observation last)."""
     episodes, module = _episodes(10)
     batch = episodes_to_arrays(episodes).batch
     np.testing.assert_array_equal(batch.next_obs[:, :-1], batch.obs[:, 1:])
     assert not np.array_equal(batch.next_obs[:, -1], batch.obs[:, -1])
-    piece = RewardRedistribution(config={"method": "cast", "warmup_episodes": 1, "trans_steps": 3,
-                                         "inv_steps": 3, "async_fit": False,
-                                         "decomposer": {"batch_size": 16, "use_next_obs": True}})
-    piece(rl_module=module, batch={}, episodes=episodes)
-    assert piece.n_fits == 1 and piece.decomposer.config.use_next_obs
-    rewards = _rewards(episodes)
-    assert np.isfinite(rewards).all() and not np.allclose(rewards[:, :-1], 0)
+
+
+@pytest.mark.parametrize("method, inv", [("cast", 7), ("cast_l", 0), ("stas", 0)])
+def test_the_connector_owns_the_fit_budget(method: str, inv: int) -> None:
+    """trans_steps, inv_steps and fit_batch_size go to every fit (the warm-up fit's updates
+    first; 0 Phi_inv updates for a model without one); a budget key (or the sign) among the
+    decomposer options names the reward-redistribution key that owns it."""
+    from cast_rllib.connectors import RedistributionConfig
+
+    piece = RewardRedistribution(config={"method": method, "trans_steps": 5, "inv_steps": 7,
+                                         "warmup_trans_steps": 2, "fit_batch_size": 16})
+    piece._dims = (5, 5, 3)
+    piece.decomposer = piece._new_decomposer()
+    assert piece._fit_steps() == (2, min(inv, 7), 16)
+    piece.n_fits = 1
+    assert piece._fit_steps() == (5, inv, 16)
+    for key, owner in (("batch_size", "fit_batch_size"), ("steps", "trans_steps"),
+                       ("inv_steps", "inv_steps"), ("sign", "sign")):
+        with pytest.raises(ValueError, match=f"sets '{key}'.*key '{owner}' instead"):
+            RedistributionConfig(method=method, decomposer={key: 1})

@@ -26,7 +26,7 @@ def _small(seed: int = 0, **kw):
 
 
 def _model(**kw) -> CASTModel:
-    return CASTModel(CASTConfig(obs_dim=5, n_actions=5, n_agents=3, batch_size=32, **kw))
+    return CASTModel(CASTConfig(obs_dim=5, n_actions=5, n_agents=3, **kw))
 
 
 def _outputs(model, batch):
@@ -43,42 +43,70 @@ def test_same_seed_same_outputs_and_different_seed_differs() -> None:
     batch, _ = _small()
     a, b, c = _model(seed=3), _model(seed=3), _model(seed=4)
     for m in (a, b, c):
-        info = m.fit(batch, trans_steps=15, inv_steps=15)
+        info = m.fit(batch, trans_steps=15, inv_steps=15, batch_size=32)
     assert set(info) >= {"loss_trans", "loss_elbo", "val_loss_trans", "val_loss_elbo"}
     for x, y in zip(_outputs(a, batch), _outputs(b, batch)):
         np.testing.assert_array_equal(x, y)
     assert not np.array_equal(a.individual_rewards(batch), c.individual_rewards(batch))
 
 
-@pytest.mark.parametrize("rt_normalisation",
-                         ["rank_gauss_then_standardise", "standardise", "rank_gauss"])
-def test_state_round_trip_and_continued_training(rt_normalisation: str) -> None:
+def test_state_round_trip_and_continued_training() -> None:
     batch, _ = _small()
-    # the scheduled map switches at the second fit, after the round trip
-    model = _model(seed=1, rt_normalisation=rt_normalisation, rt_warmup_inv_updates=10)
-    model.fit(batch, trans_steps=10, inv_steps=10)
+    model = _model(seed=1)
+    model.fit(batch, trans_steps=10, inv_steps=10, batch_size=32)
     state = model.state_dict()
-    clone = _model(seed=99, rt_normalisation=rt_normalisation, rt_warmup_inv_updates=10)
+    clone = _model(seed=99)
     clone.load_state_dict(state)
     for x, y in zip(_outputs(model, batch), _outputs(clone, batch)):
         np.testing.assert_array_equal(x, y)
     # Continuing after a restore equals continuing the original (optimisers, RNGs, stats).
-    model.fit(batch, trans_steps=5, inv_steps=5)
-    clone.fit(batch, trans_steps=5, inv_steps=5)
+    model.fit(batch, trans_steps=5, inv_steps=5, batch_size=32)
+    clone.fit(batch, trans_steps=5, inv_steps=5, batch_size=32)
     for x, y in zip(_outputs(model, batch), _outputs(clone, batch)):
         np.testing.assert_array_equal(x, y)
     with pytest.raises(ValueError, match="obs_dim"):
         CASTModel(CASTConfig(obs_dim=6, n_actions=5, n_agents=3)).load_state_dict(state)
     with pytest.raises(ValueError, match="method"):
         CASTLinear(model.config).load_state_dict(state)
-    other = "rank_gauss" if rt_normalisation != "rank_gauss" else "standardise"
-    with pytest.raises(ValueError, match="rt_normalisation"):
-        _model(seed=1, rt_normalisation=other).load_state_dict(state)
     old = copy.deepcopy(state)  # a state of the older format: latent_mean / latent_std
     stats = old["phi_inv"].pop("latent_stats")
     old["phi_inv"]["latent_mean"], old["phi_inv"]["latent_std"] = stats["phi_enc"]
     with pytest.raises(ValueError, match="latent_stats.*older version"):
-        _model(seed=1, rt_normalisation=rt_normalisation).load_state_dict(old)
+        _model(seed=1).load_state_dict(old)
+
+
+# What an earlier CASTConfig saved beside today's fields, at the values now fixed
+OLD_FIELDS = {"sign": -1, "batch_size": 64, "trans_steps": 50, "inv_steps": 60,
+              "use_next_obs": False, "trans_zero_init": True, "rt_normalisation": "rank_gauss",
+              "rt_warmup_inv_updates": 500, "orient_latent": True, "orient_reference": "r_tilde",
+              "align_agents": True, "reward_network": "phi_f", "val_max_episodes": None,
+              "leaky_relu_slope": 0.01, "mask_init_logit": 2.0, "decoder_logvar_init": -2.0,
+              "min_logvar": -7.0, "max_logvar": 5.0, "obs_norm_eps": 1e-4,
+              "obs_vector_eps": 1e-3, "rt_knots": 201}
+
+
+@pytest.mark.parametrize("changed", [("orient_reference", "decoder"), ("min_logvar", -5.0),
+                                     ("rt_normalisation", "standardise"),
+                                     ("reward_network", "phi_enc")])
+def test_older_states_load_through_the_migration(changed) -> None:
+    """A state saved with the fields that CASTConfig no longer has loads where each holds the
+    value now fixed (the budget and the sign never took effect: any value); another value
+    raises, naming the setting; a new config with a removed key names where it went."""
+    batch, _ = _small()
+    model = _model(seed=1)
+    model.fit(batch, trans_steps=5, inv_steps=5, batch_size=32)
+    state = model.state_dict()
+    state["config"].update(OLD_FIELDS)
+    clone = _model(seed=7)
+    clone.load_state_dict(state)
+    for x, y in zip(_outputs(model, batch), _outputs(clone, batch)):
+        np.testing.assert_array_equal(x, y)
+    name, value = changed
+    state["config"][name] = value
+    with pytest.raises(ValueError, match=f"saved with CASTConfig.{name}={value!r}"):
+        clone.load_state_dict(state)
+    with pytest.raises(ValueError, match="no 'batch_size' any more.*fit_batch_size"):
+        CASTConfig.from_dict({"obs_dim": 5, "n_actions": 5, "n_agents": 3, "batch_size": 32})
 
 
 def _assert_same_state(x, y) -> None:
@@ -104,8 +132,8 @@ def _assert_same_state(x, y) -> None:
 def test_a_state_that_does_not_fit_leaves_the_model_as_it_was(broken: str) -> None:
     batch, _ = _small()
     source, target = _model(seed=1), _model(seed=2)
-    source.fit(batch, trans_steps=5, inv_steps=5)
-    target.fit(_small(seed=3)[0], trans_steps=3, inv_steps=3)
+    source.fit(batch, trans_steps=5, inv_steps=5, batch_size=32)
+    target.fit(_small(seed=3)[0], trans_steps=3, inv_steps=3, batch_size=32)
     before = target.state_dict()
     state = source.state_dict()
     if broken == "missing":
@@ -123,7 +151,7 @@ def test_fit_refuses_an_untrained_phi_trans_before_touching_the_model() -> None:
     model = _model()
     before = model.state_dict()
     with pytest.raises(ValueError, match="never been trained"):
-        model.fit(batch, trans_steps=0, inv_steps=5)
+        model.fit(batch, trans_steps=0, inv_steps=5, batch_size=32)
     _assert_same_state(model.state_dict(), before)
 
 
@@ -131,24 +159,13 @@ def test_masked_steps_are_zero_in_every_output() -> None:
     batch, _ = _small(variable_length=True)
     assert not batch.mask.all()
     for cls in (CASTModel, CASTLinear, CATeam):
-        model = cls(CASTConfig(obs_dim=5, n_actions=5, n_agents=3, batch_size=32))
-        model.fit(batch, trans_steps=5, inv_steps=5)
-        for out in (model.transformed_rewards(batch), model.individual_rewards(batch),
-                    model.redistribute(batch)):
+        model = cls(CASTConfig(obs_dim=5, n_actions=5, n_agents=3))
+        model.fit(batch, trans_steps=5, inv_steps=5 * model.trains_inv, batch_size=32)
+        latent = (model.individual_rewards(batch),) if model.trains_inv else ()
+        for out in (model.transformed_rewards(batch), model.redistribute(batch), *latent):
             assert out.shape == (200, 6, 3)
             assert np.all(out[~batch.mask] == 0)
             assert np.isfinite(out).all()
-
-
-def test_use_next_obs() -> None:
-    batch, _ = _small()
-    nxt = TrajectoryBatch(batch.obs, batch.actions, batch.episode_return, batch.mask,
-                          next_obs=np.roll(batch.obs, -1, axis=1))
-    model = _model(use_next_obs=True)
-    model.fit(nxt, trans_steps=3, inv_steps=3)
-    assert model.individual_rewards(nxt).shape == (200, 6, 3)
-    with pytest.raises(ValueError, match="next_obs: required"):
-        model.fit(batch)
 
 
 def _arrays(b=4, t=5, n=3, d=5):
@@ -208,60 +225,35 @@ def test_model_rejects_incompatible_batches() -> None:
         model.individual_rewards(TrajectoryBatch(**_arrays()), "phi_g")
 
 
-def test_reward_network_picks_the_redistributed_latent_mean() -> None:
-    """``reward_network``: phi_f's prior mean (the default) or phi_enc's posterior mean (the
-    paper's), each standardised per agent on the fit data; the two differ (the prior reads no
-    r_tilde)."""
+def test_redistribute_reads_the_priors_standardised_latent_mean() -> None:
+    """The redistributed reward is phi_f's prior mean (decision "reward-network"), standardised
+    per agent on the fit data; phi_enc's posterior mean differs (the prior reads no r_tilde)."""
     batch, _ = _small()
-    enc, prior = _model(seed=2, reward_network="phi_enc"), _model(seed=2)
-    assert prior.config.reward_network == "phi_f"  # the default
-    for m in (enc, prior):
-        m.fit(batch, trans_steps=15, inv_steps=15)
-    np.testing.assert_array_equal(enc.redistribute(batch), enc.individual_rewards(batch))
-    r_f = prior.redistribute(batch)
-    np.testing.assert_array_equal(r_f, enc.individual_rewards(batch, "phi_f"))
-    assert not np.allclose(r_f, enc.redistribute(batch), atol=1e-3)
+    model = _model(seed=2)
+    model.fit(batch, trans_steps=15, inv_steps=15, batch_size=32)
+    r_f = model.redistribute(batch)
+    np.testing.assert_array_equal(r_f, model.individual_rewards(batch, "phi_f"))
+    assert not np.allclose(r_f, model.individual_rewards(batch), atol=1e-3)
     np.testing.assert_allclose(r_f.reshape(-1, 3).mean(0), 0.0, atol=0.2)  # fit data = batch
     np.testing.assert_allclose(r_f.reshape(-1, 3).std(0), 1.0, atol=0.2)
 
 
-def test_without_align_agents_the_latent_means_stay_unstandardised() -> None:
-    """``align_agents`` off: neither readout is standardised (and calibrate skips the prior's
-    pass); both still give rewards, oriented per agent."""
-    batch, _ = _small()
-    model = _model(seed=2, align_agents=False)
-    model.fit(batch, trans_steps=15, inv_steps=15)
-    for net in ("phi_enc", "phi_f"):
-        mean, std = model.phi_inv.latent_stats[net]
-        np.testing.assert_array_equal(mean, np.zeros(3))
-        np.testing.assert_array_equal(std, np.ones(3))
-    r_f = model.individual_rewards(batch, "phi_f")
-    assert np.isfinite(r_f).all() and r_f.std() > 0
-    assert not np.allclose(r_f.reshape(-1, 3).std(0), 1.0, atol=1e-3)
-
-
-@pytest.mark.parametrize("kw, match", [({"sign": 0}, "sign must be"), ({"n_agents": 0}, "n_agents"),
+@pytest.mark.parametrize("kw, match", [({"n_agents": 0}, "n_agents"),
+                                       ({"select_every": -1}, "select_every"),
                                        ({"val_fraction": 0.7}, "val_fraction"),
-                                       ({"val_max_episodes": 0}, "val_max_episodes"),
-                                       ({"rt_normalisation": "rank"}, "rt_normalisation"),
-                                       ({"reward_network": "phi_g"}, "reward_network"),
                                        ({"obs_vectors": [(0, 5)]}, "obs_vectors"),
                                        ({"obs_vectors": [(1, 1)]}, "obs_vectors"),
                                        ({"obs_vectors": [(0, 1, 2)]}, "obs_vectors"),
-                                       ({"obs_vector_eps": 0.0}, "obs_vector_eps"),
-                                       ({"orient_reference": "team"}, "orient_reference"),
                                        ({"inv_restarts": 0}, "inv_restarts"),
                                        ({"inv_restarts": 2, "val_fraction": 0.0},
                                         "inv_restarts"),
                                        ({"mask_threshold": 2}, "mask_threshold"),
                                        ({"sparsity_lambda": -5}, "sparsity_lambda"),
                                        ({"mask_lr": float("inf")}, "mask_lr"),
-                                       ({"min_logvar": 3.0, "max_logvar": 1.0}, "min_logvar"),
                                        ({"lr_trans": float("inf")}, "lr_trans"),
                                        ({"lr_inv": "1e-3"}, "lr_inv"),
                                        ({"trans_hidden": "256"}, "trans_hidden"),
                                        ({"prior_hidden": [64, 0]}, "prior_hidden"),
-                                       ({"use_next_obs": "yes"}, "use_next_obs"),
                                        ({"stats_agent_episodes": 0}, "stats_agent_episodes")])
 def test_bad_config_raises(kw, match) -> None:
     with pytest.raises(ValueError, match=match):
@@ -300,33 +292,6 @@ def test_rank_gauss_spreads_a_heavy_tailed_bulk_and_keeps_order() -> None:
     assert spearman(out[None], values[None]) > 0.999
 
 
-def test_scheduled_map_is_rank_gauss_then_standardised() -> None:
-    """``rank_gauss_then_standardise``: the iVAE's target is the rank-Gauss map until
-    ``rt_warmup_inv_updates`` updates are made, the standardised map from the next fit on."""
-    import torch
-
-    batch, _ = _small()
-    assert _model().config.rt_normalisation == "rank_gauss"  # the default
-    model = _model(rt_normalisation="rank_gauss_then_standardise", rt_warmup_inv_updates=15)
-    inp = model._inputs(batch, np.arange(200))
-    seen = []
-    for _ in range(3):  # 10 updates per fit: the first two fits start below 15 updates
-        model.fit(batch, trans_steps=5, inv_steps=10)
-        scheduled = model.phi_inv.normaliser
-        seen.append(scheduled.standardising)
-        rt = model._frozen_rt(inp)
-        active = scheduled.standardiser if seen[-1] else scheduled.rank_gauss
-        other = scheduled.rank_gauss if seen[-1] else scheduled.standardiser
-        target = model.phi_inv.target(rt, inp)
-        assert torch.equal(target, active(rt) * inp.m[..., None])
-        assert not torch.allclose(target, other(rt) * inp.m[..., None], atol=1e-2)
-        real = active(rt)[inp.m.bool()]  # fitted on this fit's r_tilde: ~N(0, 1) marginals
-        assert real.mean(0).abs().max() < 0.2 and (real.std(0) - 1).abs().max() < 0.2
-    assert seen == [False, False, True]
-    with pytest.raises(ValueError, match="rt_warmup_inv_updates"):
-        _model(rt_warmup_inv_updates=-1)
-
-
 def test_validation_split_follows_the_episodes_not_their_positions() -> None:
     """A FIFO buffer turns over between fits: an episode keeps its side of the split."""
     batch, _ = synthetic_batch(400, horizon=4, n_agents=3, obs_dim=5, seed=3)
@@ -338,13 +303,6 @@ def test_validation_split_follows_the_episodes_not_their_positions() -> None:
     train2, val2 = model._split(batch.select(later))
     assert set(later[val2]) == set(val) & set(later)
     assert set(later[train2]) == set(train) & set(later)
-    # a cap on the scored held-out episodes leaves the training side as it was
-    capped = _model(val_max_episodes=10)
-    train3, val3 = capped._split(batch)
-    assert len(val3) == 10 and set(val3) < set(val)
-    assert sorted(train3.tolist()) == sorted(train.tolist())
-    train4, val4 = capped._split(batch.select(later))
-    assert set(later[val4]) <= set(val) and set(later[train4]) == set(train) & set(later)
 
 
 def test_inv_restarts_keep_the_lowest_heldout_elbo_in_the_first_fit_only() -> None:
@@ -356,24 +314,24 @@ def test_inv_restarts_keep_the_lowest_heldout_elbo_in_the_first_fit_only() -> No
     batch, _ = _small()
     assert _model().config.inv_restarts == 3  # the default
     single, multi = _model(seed=4, inv_restarts=1), _model(seed=4, inv_restarts=3)
-    one, many = (m.fit(batch, trans_steps=10, inv_steps=15) for m in (single, multi))
+    one, many = (m.fit(batch, trans_steps=10, inv_steps=15, batch_size=32) for m in (single, multi))
     assert "inv_restart" not in one and many["inv_restart"] in (1.0, 2.0)
     assert many["val_loss_elbo"] < one["val_loss_elbo"]
     assert not np.array_equal(multi.individual_rewards(batch), single.individual_rewards(batch))
     for key in ("rng", "torch_gen"):
         assert str(multi.state_dict()[key]) == str(single.state_dict()[key])
     own = _model(seed=5, inv_restarts=3)  # a seed whose own init wins
-    assert own.fit(batch, trans_steps=10, inv_steps=15)["inv_restart"] == 0.0
+    assert own.fit(batch, trans_steps=10, inv_steps=15, batch_size=32)["inv_restart"] == 0.0
     alone = _model(seed=5, inv_restarts=1)
-    alone.fit(batch, trans_steps=10, inv_steps=15)
+    alone.fit(batch, trans_steps=10, inv_steps=15, batch_size=32)
     for m in (own, alone):
-        m.fit(batch, trans_steps=5, inv_steps=5)
+        m.fit(batch, trans_steps=5, inv_steps=5, batch_size=32)
     for x, y in zip(_outputs(own, batch), _outputs(alone, batch)):
         np.testing.assert_array_equal(x, y)
     clone = _model(seed=0, inv_restarts=3)
     clone.load_state_dict(multi.state_dict())
     for m in (multi, clone):
-        later = m.fit(batch, trans_steps=5, inv_steps=5)
+        later = m.fit(batch, trans_steps=5, inv_steps=5, batch_size=32)
         assert "inv_restart" not in later
     for x, y in zip(_outputs(multi, batch), _outputs(clone, batch)):
         np.testing.assert_array_equal(x, y)
@@ -384,7 +342,7 @@ def test_inv_restarts_without_a_heldout_split_warn_and_train_one_init() -> None:
     tiny = synthetic_batch(10, horizon=6, n_agents=3, obs_dim=5, seed=0)[0]
     model = _model(seed=4, inv_restarts=3)
     with pytest.warns(UserWarning, match="no held-out split .*10 episodes"):
-        info = model.fit(tiny, trans_steps=3, inv_steps=3)
+        info = model.fit(tiny, trans_steps=3, inv_steps=3, batch_size=32)
     assert "inv_restart" not in info
 
 
@@ -396,7 +354,7 @@ def test_heldout_scores_are_the_same_in_chunks() -> None:
 
     batch, _ = _small()
     model = _model()
-    model.fit(batch, trans_steps=5, inv_steps=5)
+    model.fit(batch, trans_steps=5, inv_steps=5, batch_size=32)
     val = model._inputs(batch, np.arange(53))
     one_pass = model._val_trans(val, chunk=10**6)
     pred = (model._frozen_rt(val) * val.m[..., None]).sum(dim=(1, 2))
@@ -419,20 +377,16 @@ def test_heldout_scores_are_the_same_in_chunks() -> None:
             np.testing.assert_allclose(chunked, one, rtol=1e-5)
 
 
-def test_trans_zero_init_starts_at_the_baseline_and_trains() -> None:
-    """``trans_zero_init``: the first held-out L_trans is that of predicting Q by its running
-    per-agent-step baseline (about 1 in units of std(Q)), far below that of torch's default
-    init (``trans_zero_init=False``); the network still learns (its output varies after a
-    fit)."""
+def test_phi_trans_starts_at_the_baseline_and_trains() -> None:
+    """Phi_trans's output layer starts at 0 (decision "zero-init-trans"): the first held-out
+    L_trans is that of predicting Q by its running per-agent-step baseline (about 1 in units
+    of std(Q)); the network still learns (its output varies after a fit)."""
     batch, _ = _small()
-    losses = {}
-    for zero in (False, True):
-        model = _model(trans_zero_init=zero)
-        model._update_statistics(batch)
-        losses[zero] = model._val_trans(model._inputs(batch, np.arange(batch.n_episodes)))
-    assert losses[True] == pytest.approx(1.0, abs=0.3) and losses[False] > 3 * losses[True]
-    model = _model(trans_zero_init=True)
-    model.fit(batch, trans_steps=20, inv_steps=5)
+    model = _model()
+    model._update_statistics(batch)
+    loss = model._val_trans(model._inputs(batch, np.arange(batch.n_episodes)))
+    assert loss == pytest.approx(1.0, abs=0.3)
+    model.fit(batch, trans_steps=20, inv_steps=5, batch_size=32)
     assert model.transformed_rewards(batch)[batch.mask].std() > 1e-3
 
 
@@ -462,18 +416,18 @@ def test_observation_statistics_are_exact_and_chunked(monkeypatch) -> None:
 
 
 def test_obs_vectors_add_log_lengths_masked_by_both_dimensions() -> None:
-    """With obs_vectors, the statistics and every network input (observation and next
-    observation) are [o, log(|(o_i, o_j)| + eps)]; in the iVAE a length is masked by C_i * C_j;
-    the vectors are part of a state's structure."""
+    """With obs_vectors, the statistics and every network input are
+    [o, log(|(o_i, o_j)| + eps)]; in the iVAE a length is masked by C_i * C_j; the vectors
+    are part of a state's structure."""
     import torch
 
+    from cast_rllib.decomposition.base import OBS_NORM_EPS
+
     batch, _ = _small()
-    batch = TrajectoryBatch(batch.obs, batch.actions, batch.episode_return, batch.mask,
-                            next_obs=np.roll(batch.obs, -1, axis=1))
     vectors, eps = [(0, 1), (3, 2)], 1e-3
-    model = _model(obs_vectors=vectors, use_next_obs=True)
+    model = _model(obs_vectors=vectors)
     assert model.config.obs_vectors == ((0, 1), (3, 2))
-    model.fit(batch, trans_steps=3, inv_steps=3)
+    model.fit(batch, trans_steps=3, inv_steps=3, batch_size=32)
 
     def features(o):
         o = o.astype(np.float64)
@@ -483,42 +437,36 @@ def test_obs_vectors_add_log_lengths_masked_by_both_dimensions() -> None:
     real = features(batch.obs[batch.mask].reshape(-1, 5))
     np.testing.assert_allclose(model.obs_stats.mean, real.mean(axis=0), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(model.obs_stats.std(0.0), real.std(axis=0), rtol=1e-5)
-    mean, std = model.obs_stats.mean, model.obs_stats.std(model.config.obs_norm_eps)
+    mean, std = model.obs_stats.mean, model.obs_stats.std(OBS_NORM_EPS)
     inp = model._inputs(batch, slice(0, 4))
     x = inp.x.numpy()
-    assert x.shape[-1] == 2 * 7
-    np.testing.assert_allclose(x[..., :7], (features(batch.obs[:4]) - mean) / std, atol=1e-4)
-    np.testing.assert_allclose(x[..., 7:], (features(batch.next_obs[:4]) - mean) / std,
-                               atol=1e-4)
+    assert x.shape[-1] == 7
+    np.testing.assert_allclose(x, (features(batch.obs[:4]) - mean) / std, atol=1e-4)
     c = torch.ones(3, 5)
     c[1, 3] = 0.0  # agent 1 loses dimension 3, so its length of (3, 2)
     c[2, 0] = 0.5
-    ctx = model.phi_inv.nets.masked_context(inp.x, inp.a, inp.e, c)[..., :14]
+    ctx = model.phi_inv.nets.masked_context(inp.x, inp.a, inp.e, c)[..., :7]
     expected = inp.x * torch.tensor([[1, 1, 1, 1, 1, 1, 1]] + [[1, 1, 1, 0, 1, 1, 0]]
-                                    + [[0.5, 1, 1, 1, 1, 0.5, 1]], dtype=torch.float32).repeat(1, 2)
+                                    + [[0.5, 1, 1, 1, 1, 0.5, 1]], dtype=torch.float32)
     torch.testing.assert_close(ctx, expected)
     assert model.causal_mask().shape == (3, 5)
     assert np.isfinite(model.individual_rewards(batch)).all()
     with pytest.raises(ValueError, match="obs_vectors"):
-        _model(use_next_obs=True).load_state_dict(model.state_dict())
-    clone = _model(obs_vectors=[[0, 1], [3, 2]], use_next_obs=True)  # lists, as from JSON
+        _model().load_state_dict(model.state_dict())
+    clone = _model(obs_vectors=[[0, 1], [3, 2]])  # lists, as from JSON
     clone.load_state_dict(model.state_dict())
     np.testing.assert_array_equal(clone.individual_rewards(batch), model.individual_rewards(batch))
-    from_array = _model(obs_vectors=np.array([[0, 1], [3, 2]]), use_next_obs=True).config
+    from_array = _model(obs_vectors=np.array([[0, 1], [3, 2]])).config
     assert from_array.obs_vectors == ((0, 1), (3, 2))  # numpy rows, Python ints
     assert all(type(i) is int for pair in from_array.obs_vectors for i in pair)
 
 
 def test_r_tilde_orientation_follows_each_agents_transformed_reward() -> None:
-    """orient_reference="r_tilde" (the default): every agent's redistributed latent covaries
-    positively with its own Phi_trans output on the fit data, whatever sign the fit gave the
-    latent; the "decoder" rule stays selectable and reads the sign differently on this seed."""
+    """Every agent's redistributed latent covaries positively with its own Phi_trans output
+    on the fit data, whatever sign the fit gave the latent (decision "orient-r-tilde")."""
     batch, _ = _small()
     model = _model()
-    model.fit(batch, trans_steps=20, inv_steps=20)
-    decoder = _model(orient_reference="decoder")
-    decoder.fit(batch, trans_steps=20, inv_steps=20)
-    assert (decoder.phi_inv.orientation != model.phi_inv.orientation).any()
+    model.fit(batch, trans_steps=20, inv_steps=20, batch_size=32)
     rt, r = model.transformed_rewards(batch), model.individual_rewards(batch)
     real = batch.mask
     cov = ((r[real] - r[real].mean(0)) * (rt[real] - rt[real].mean(0))).mean(0)
@@ -598,9 +546,8 @@ def test_heldout_r2_of_q_tells_an_explained_return_from_noise() -> None:
                                    batch.episode_return))
     scores = []
     for data in (batch, shuffled):
-        model = CASTModel(CASTConfig(obs_dim=5, n_actions=5, n_agents=3, batch_size=32,
-                                     val_fraction=0.25))
-        scores.append(model.fit(data, trans_steps=200, inv_steps=0)["val_r2_trans"])
+        model = CASTModel(CASTConfig(obs_dim=5, n_actions=5, n_agents=3, val_fraction=0.25))
+        scores.append(model.fit(data, trans_steps=200, inv_steps=0, batch_size=32)["val_r2_trans"])
     assert scores[0] > 0.7 and scores[1] < 0.2, scores
 
 
@@ -619,13 +566,29 @@ def test_catch_attribution_credits_the_catching_predator() -> None:
     assert np.isnan(catch_attribution(own, np.zeros_like(catches)))
 
 
-def test_only_cast_reports_a_learned_causal_mask() -> None:
-    """CAST-L and CA-T never train Phi_inv: their mask is an untrained init, not reported."""
+def test_cast_l_and_ca_t_build_no_phi_inv() -> None:
+    """CAST-L and CA-T neither build, train nor save a Phi_inv (no mask, no latent; a budget of
+    Phi_inv updates raises); a CAST state, Phi_inv and all, loads into them."""
     batch, _ = _small()
-    for cls, learned in ((CASTModel, True), (CASTLinear, False), (CATeam, False)):
-        model = cls(CASTConfig(obs_dim=5, n_actions=5, n_agents=3, batch_size=32))
-        info = model.fit(batch, trans_steps=5, inv_steps=5)
-        assert model.learns_causal_mask is learned and ("mask_density" in info) is learned
+    cast = _model(seed=1)
+    info = cast.fit(batch, trans_steps=5, inv_steps=5, batch_size=32)
+    assert cast.learns_causal_mask and "mask_density" in info and "phi_inv" in cast.state_dict()
+    for cls in (CASTLinear, CATeam):
+        model = cls(CASTConfig(obs_dim=5, n_actions=5, n_agents=3, seed=1))
+        assert model.phi_inv is None and not model.learns_causal_mask
+        with pytest.raises(ValueError, match="has no Phi_inv, so inv_steps must be 0"):
+            model.fit(batch, trans_steps=5, inv_steps=5, batch_size=32)
+        info = model.fit(batch, trans_steps=5, inv_steps=0, batch_size=32)
+        assert "mask_density" not in info and "phi_inv" not in model.state_dict()
+        with pytest.raises(ValueError, match="no Phi_inv"):
+            model.causal_mask()
+        np.testing.assert_array_equal(model.transformed_rewards(batch),
+                                      cast.transformed_rewards(batch))  # Phi_trans as CAST's
+        state = cast.state_dict()
+        model.load_state_dict({**state, "method": model.method})
+        counts = model.trans_updates, model.inv_updates
+        model.fit(batch, trans_steps=1, batch_size=32)  # the default budget: no Phi_inv updates
+        assert (model.trans_updates, model.inv_updates) == (counts[0] + 1, counts[1])
 
 
 def test_mask_lr_steps_phi_cau_alone_at_its_own_rate() -> None:
@@ -634,7 +597,7 @@ def test_mask_lr_steps_phi_cau_alone_at_its_own_rate() -> None:
     slow, fast = _model(seed=2, mask_lr=None), _model(seed=2, mask_lr=0.05)
     assert [g["lr"] for g in fast.phi_inv.opt.param_groups] == [5e-4, 0.05]
     for m in (slow, fast):
-        m.fit(batch, trans_steps=10, inv_steps=20)
+        m.fit(batch, trans_steps=10, inv_steps=20, batch_size=32)
     moved = [float((m.phi_inv.nets.phi_cau - 2.0).abs().max()) for m in (slow, fast)]
     assert moved[0] <= 20 * 5e-4 * 1.2 and moved[1] > 10 * moved[0]  # Adam: ~lr per step
     old = slow.state_dict()  # a model saved before mask_lr: one Adam group

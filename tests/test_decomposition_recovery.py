@@ -20,9 +20,9 @@ SIZES = dict(horizon=10, n_agents=3, obs_dim=8, n_relevant=2)
 def _fit(mixture, model_cls=CASTModel, inv_steps: int = 1000):
     train, _ = synthetic_batch(3000, mixture=mixture, seed=0, **SIZES)
     test, truth = synthetic_batch(500, mixture=mixture, seed=1, **SIZES)
-    model = model_cls(CASTConfig(obs_dim=8, n_actions=5, n_agents=3, seed=0, batch_size=128))
+    model = model_cls(CASTConfig(obs_dim=8, n_actions=5, n_agents=3, seed=0))
     for _ in range(10):
-        model.fit(train, trans_steps=100, inv_steps=inv_steps // 10)
+        model.fit(train, trans_steps=100, inv_steps=inv_steps // 10, batch_size=128)
     return model, test, truth
 
 

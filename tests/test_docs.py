@@ -93,7 +93,7 @@ def test_readme_metric_keys_are_what_a_training_iteration_emits() -> None:
 
     config = tiny_config("cast", variant="nonlinear", seed=0,
                          redistribution={"warmup_episodes": 8, "fit_every": 1, "trans_steps": 5,
-                                         "inv_steps": 5, "decomposer": {"batch_size": 32}},
+                                         "inv_steps": 5, "fit_batch_size": 32},
                          ppo={"evaluation_interval": 1, "evaluation_episodes": 2})
     algo = config.build_algo()
     try:

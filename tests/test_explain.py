@@ -12,7 +12,7 @@ from cast_rllib.explain import algorithm_dir, explain, load_algorithm, write_exp
 from rllib_helpers import tiny_config
 
 FAST_FIT = {"warmup_episodes": 8, "fit_every": 1, "trans_steps": 5, "inv_steps": 5,
-            "async_fit": False, "decomposer": {"batch_size": 32}}
+            "async_fit": False, "fit_batch_size": 32}
 
 
 @pytest.fixture(scope="module")
@@ -78,9 +78,9 @@ def test_explain_refuses_what_it_cannot_explain(tmp_path) -> None:
 
 @pytest.mark.parametrize("method", ["cast_l", "stas"])
 def test_explain_gives_credits_only_where_no_mask_is_learned(method, tmp_path) -> None:
-    redistribution = {**FAST_FIT, "decomposer": {"batch_size": 16}}
+    redistribution = {**FAST_FIT, "fit_batch_size": 16}
     if method == "stas":  # STAS has its own update count
-        redistribution["decomposer"] = {"batch_size": 8, "steps": 2}
+        redistribution.update(fit_batch_size=8, trans_steps=2)
     algo = tiny_config(method, seed=1, redistribution=redistribution).build_algo()
     try:
         for _ in range(2):

@@ -19,7 +19,7 @@ SIZES = dict(horizon=10, n_agents=3, obs_dim=8)
 
 def _config(**kw) -> STASConfig:
     return STASConfig(**{"obs_dim": 8, "n_actions": 5, "n_agents": 3, "embed_dim": 64,
-                         "n_layers": 2, "batch_size": 128, "lr": 1e-3, **kw})
+                         "n_layers": 2, "lr": 1e-3, **kw})
 
 
 def test_linear_decomposition_recovery() -> None:
@@ -29,7 +29,7 @@ def test_linear_decomposition_recovery() -> None:
     model = STASModel(_config())
     assert isinstance(model, RewardDecomposer)
     for _ in range(6):
-        model.fit(train, steps=200)
+        model.fit(train, trans_steps=200, batch_size=128)
     r_hat = model.redistribute(test)
     assert spearman(r_hat, truth.individual, test.mask) >= 0.6
     assert return_r2(r_hat, test.episode_return) >= 0.9
@@ -44,7 +44,7 @@ def test_deterministic_inference_state_round_trip_and_masking() -> None:
     batch, _ = synthetic_batch(120, variable_length=True, seed=3, **SIZES)
     a, b = STASModel(_config(seed=2)), STASModel(_config(seed=2))
     for m in (a, b):
-        m.fit(batch, steps=4)
+        m.fit(batch, trans_steps=4, batch_size=128)
     out = a.redistribute(batch)
     np.testing.assert_array_equal(out, a.redistribute(batch))  # no sampling at inference
     np.testing.assert_array_equal(out, b.redistribute(batch))  # same seed, same model
@@ -52,8 +52,8 @@ def test_deterministic_inference_state_round_trip_and_masking() -> None:
     clone = STASModel(_config(seed=9))
     clone.load_state_dict(a.state_dict())
     np.testing.assert_array_equal(clone.redistribute(batch), out)
-    a.fit(batch, steps=2)
-    clone.fit(batch, steps=2)
+    a.fit(batch, trans_steps=2, batch_size=128)
+    clone.fit(batch, trans_steps=2, batch_size=128)
     np.testing.assert_array_equal(clone.redistribute(batch), a.redistribute(batch))
     with pytest.raises(ValueError, match="embed_dim"):
         STASModel(_config(embed_dim=32)).load_state_dict(a.state_dict())
@@ -63,9 +63,9 @@ def test_deterministic_inference_state_round_trip_and_masking() -> None:
 
 def test_stas_trains_three_iterations_through_rllib() -> None:
     algo = tiny_config("stas", redistribution={"warmup_episodes": 8, "fit_every": 1,
-                                                "decomposer": {"steps": 3, "embed_dim": 32,
-                                                               "n_layers": 1, "n_heads": 2,
-                                                               "batch_size": 16}}).build_algo()
+                                                "trans_steps": 3, "fit_batch_size": 16,
+                                                "decomposer": {"embed_dim": 32, "n_layers": 1,
+                                                               "n_heads": 2}}).build_algo()
     try:
         for _ in range(3):  # a synchronous first fit, then a background one swapped in at 3
             result = algo.train()
@@ -75,3 +75,27 @@ def test_stas_trains_three_iterations_through_rllib() -> None:
         assert math.isfinite(result["decomposition/spearman_individual"])
     finally:
         algo.stop()
+
+
+def test_the_budget_is_fits_and_older_states_load() -> None:
+    """STAS's updates are ``trans_steps``; an inverse-model budget raises. A state saved with
+    the fields an earlier STASConfig had (budget, sign, selection: never read) loads; a
+    removed key in a new config names where the setting went."""
+    batch, _ = synthetic_batch(40, seed=3, **SIZES)
+    model = STASModel(_config())
+    with pytest.raises(ValueError, match="stas has no Phi_inv"):
+        model.fit(batch, trans_steps=2, inv_steps=3)
+    model.fit(batch, trans_steps=2, batch_size=16)
+    assert model.updates == 2
+    state = model.state_dict()
+    state["config"].update(sign=-1, batch_size=256, steps=50, val_fraction=0.0,
+                           val_max_episodes=None, use_next_obs=False, align_agents=True,
+                           obs_norm_eps=1e-4, obs_vector_eps=1e-3)
+    clone = STASModel(_config(seed=5))
+    clone.load_state_dict(state)
+    np.testing.assert_array_equal(clone.redistribute(batch), model.redistribute(batch))
+    state["config"]["use_next_obs"] = True
+    with pytest.raises(ValueError, match="saved with STASConfig.use_next_obs=True"):
+        clone.load_state_dict(state)
+    with pytest.raises(ValueError, match="no 'steps' any more.*trans_steps"):
+        STASConfig.from_dict({"obs_dim": 8, "n_actions": 5, "n_agents": 3, "steps": 5})

@@ -23,7 +23,7 @@ SMOKE = ROOT / "tune_configs" / "smoke.yaml"
 TINY = {"ppo": {"train_batch_size": 500, "minibatch_size": 250, "evaluation_episodes": 4,
                 "num_envs_per_env_runner": 10},
         "redistribution": {"warmup_episodes": 10, "fit_every": 1, "trans_steps": 3,
-                           "inv_steps": 3, "decomposer": {"batch_size": 32}}}
+                           "inv_steps": 3, "fit_batch_size": 32}}
 
 
 def _runs(workdir: Path, experiment: str):
@@ -101,7 +101,7 @@ def test_smoke_sweep_tracks_every_trial(smoke_store, tmp_path) -> None:
     assert seen == {("cast", "0"), ("cast", "1"), ("episodic", "0"), ("episodic", "1")}
     cast_run = next(r for r in runs if r.data.tags["method"] == "cast")
     assert "causal_mask.json" in [a.path for a in client.list_artifacts(cast_run.info.run_id)]
-    assert cast_run.data.params["decomposer.batch_size"] == "32"  # TINY's decomposer section
+    assert cast_run.data.params["redistribution.fit_batch_size"] == "32"  # TINY's budget
     assert "decomposer.lr_trans" in cast_run.data.params  # a default, resolved
 
 
@@ -201,6 +201,8 @@ def _write(tmp_path: Path, text: str) -> Path:
      r"trial \(method=stas.*unknown STASConfig key"),
     ("name: x\ngrid: {method: [cast]}\nredistribution: {decomposer: {mask_threshold: 2}}\n",
      "mask_threshold must lie in"),
+    ("name: x\ngrid: {method: [cast]}\nredistribution: {decomposer: {batch_size: 8}}\n",
+     "decomposer' sets 'batch_size'.*key 'fit_batch_size' instead"),
     ("name: x\ngrid: {method: [cast]}\nppo: {lr: fast}\n", "setting 'lr' must be a number"),
     ("name: x\ngrid: {method: [cast]}\nredistribution: {fit_every: '10'}\n",
      "'fit_every' must be an integer"),

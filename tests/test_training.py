@@ -19,7 +19,7 @@ FLAT_KEYS = (["eval/episode_return_mean", "eval/episode_return_std", "eval/catch
               "train/episode_return_mean", "perf/env_steps_per_second"]
              + ["decomposition/" + k for k in DECOMPOSITION_KEYS])
 FAST_FIT = {"warmup_episodes": 8, "fit_every": 1, "trans_steps": 5, "inv_steps": 5,
-            "decomposer": {"batch_size": 32}}
+            "fit_batch_size": 32}
 
 
 def _connector(algo):

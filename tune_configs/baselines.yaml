@@ -17,4 +17,4 @@ ppo:                       # the sampling/evaluation keys apply to the baselines
 redistribution:
   async_fit: true
   fit_every: 5
-  decomposer: {batch_size: 256}
+  fit_batch_size: 256

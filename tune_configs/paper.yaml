@@ -16,4 +16,4 @@ redistribution:
   fit_every: 1        # Algorithm 1 fits every epoch
   trans_steps: 50     # Table A3
   inv_steps: 60       # Table A3
-  decomposer: {batch_size: 512}
+  fit_batch_size: 512  # I.4: 512 trajectories per minibatch

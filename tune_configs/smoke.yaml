@@ -18,4 +18,4 @@ redistribution:
   fit_every: 2
   trans_steps: 20
   inv_steps: 20
-  decomposer: {batch_size: 128}
+  fit_batch_size: 128

@@ -52,10 +52,11 @@ class _FitWorkerActor:
     def add(self, batch: Any) -> None:
         self.buffer.add(batch)
 
-    def fit(self, trans_steps: int, inv_steps: int) -> tuple[Any, dict[str, float], float]:
+    def fit(self, trans_steps: int, inv_steps: int, batch_size: int
+            ) -> tuple[Any, dict[str, float], float]:
         start = time.perf_counter()
         info = self.model.fit(self.buffer.as_batch(), trans_steps=trans_steps,
-                              inv_steps=inv_steps)
+                              inv_steps=inv_steps, batch_size=batch_size)
         return self.model, info, time.perf_counter() - start
 
 
@@ -96,10 +97,10 @@ class FitWorker:
         if self.synced:
             self._actor.add.remote(batch)
 
-    def fit(self, trans_steps: int, inv_steps: int):
-        """Start a fit; an ``ObjectRef`` of ``(fitted model, fit info, fit seconds)`` (pass
-        it to :func:`fit_result`)."""
-        return self._actor.fit.remote(int(trans_steps), int(inv_steps))
+    def fit(self, trans_steps: int, inv_steps: int, batch_size: int):
+        """Start a fit with this budget; an ``ObjectRef`` of ``(fitted model, fit info, fit
+        seconds)`` (pass it to :func:`fit_result`)."""
+        return self._actor.fit.remote(int(trans_steps), int(inv_steps), int(batch_size))
 
     def close(self) -> None:
         """Kill the actor (a running fit is dropped). After ``ray.shutdown`` there is nothing

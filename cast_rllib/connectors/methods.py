@@ -38,7 +38,7 @@ LEARNED: dict[str, DecomposerFactory] = {
     "cast": _cast_factory(CASTModel),
     "cast_l": _cast_factory(CASTLinear),
     "ca_t": _cast_factory(CATeam),
-    "stas": _stas,  # Shapley-attention baseline; fits STASConfig.steps updates per fit
+    "stas": _stas,  # Shapley-attention baseline; its updates per fit are trans_steps
 }
 GROUND_TRUTH: dict[str, str] = {  # method -> info key
     "gt": "individual_reward",

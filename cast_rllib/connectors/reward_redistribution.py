@@ -43,6 +43,9 @@ from cast_rllib.decomposition.metrics import catch_attribution, spearman
 from cast_rllib.decomposition.rt_normalisation import RankGauss
 
 METRIC_PREFIX = "decomposition/"
+# decomposer options that are this config's (the fit budget, the sign) -> its key
+OWNED_KEYS = {"batch_size": "fit_batch_size", "trans_steps": "trans_steps",
+              "inv_steps": "inv_steps", "steps": "trans_steps", "sign": "sign"}
 
 
 DEFAULT_FIT_EVERY = 10  # iterations between fits up to N = 10 agents (decision "fit-budget")
@@ -57,7 +60,10 @@ def default_fit_every(n_agents: int) -> int:
 
 @dataclass
 class RedistributionConfig:
-    """Options of :class:`RewardRedistribution` (paper values marked; the rest is ours)."""
+    """Options of :class:`RewardRedistribution` (paper values marked; the rest is ours). It
+    owns the fit budget: ``trans_steps``, ``inv_steps`` (the warm-up fit's own) and
+    ``fit_batch_size`` go to every fit, the decomposer's config holds none (decision
+    "fit-budget")."""
 
     method: str = "cast"
     sign: int = 1  # policy-side sign of learned rewards (paper 2.4: try both)
@@ -77,11 +83,10 @@ class RedistributionConfig:
     warmup_inv_steps: int | None = None
     seed: int = 0
     decomposer: dict[str, Any] = field(default_factory=dict)  # e.g. CASTConfig overrides
-    # Episodes per minibatch of each fit, passed to the decomposer as ``batch_size`` unless
-    # ``decomposer`` sets it (None: the decomposer's own default). Paper I.4: 512; ours 64, so
-    # that Table A3's 50 + 60 updates fit in the fit_every window on the core that sampling
-    # leaves idle (decision "fit-budget").
-    fit_batch_size: int | None = 64
+    # Episodes per minibatch of each fit. Paper I.4: 512; ours 64, so that Table A3's 50 + 60
+    # updates fit in the fit_every window on the core that sampling leaves idle (decision
+    # "fit-budget").
+    fit_batch_size: int = 64
     checkpoint_buffer: bool = True  # put the buffer in checkpoints (exact resume)
     # Background fits (decision "background-fit"): the fit started at iteration k runs in a
     # FitWorker Ray actor on a copy of the buffer as of iteration k -- on the core that
@@ -104,11 +109,16 @@ class RedistributionConfig:
         if not isinstance(self.decomposer, dict):
             raise ValueError(f"reward-redistribution key 'decomposer' must be a mapping of "
                              f"decomposer options, got {self.decomposer!r}")
+        owned = sorted(set(self.decomposer) & set(OWNED_KEYS))
+        if owned:
+            raise ValueError("; ".join(
+                f"reward-redistribution key 'decomposer' sets {key!r}, which this config owns: "
+                f"set the reward-redistribution key {OWNED_KEYS[key]!r} instead" for key in owned))
         check_method(self.method)
         if self.sign not in (1, -1):
             raise ValueError(f"sign must be +1 or -1, got {self.sign!r}")
-        if self.fit_batch_size is not None and int(self.fit_batch_size) < 1:
-            raise ValueError(f"fit_batch_size must be >= 1 or None, got {self.fit_batch_size!r}")
+        if int(self.fit_batch_size) < 1:
+            raise ValueError(f"fit_batch_size must be >= 1, got {self.fit_batch_size!r}")
         if not self.async_fit_cpus > 0:
             raise ValueError(f"async_fit_cpus must be > 0, got {self.async_fit_cpus!r}")
         if self.ready_r2 is not None and not -1.0 < float(self.ready_r2) <= 1.0:
@@ -131,14 +141,6 @@ class RedistributionConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
-
-    def decomposer_options(self) -> dict[str, Any]:
-        """The options the decomposer is built with: ``decomposer``, plus ``fit_batch_size``
-        as its ``batch_size`` unless ``decomposer`` sets one."""
-        options = dict(self.decomposer)
-        if self.fit_batch_size is not None:
-            options.setdefault("batch_size", self.fit_batch_size)
-        return options
 
 
 class RewardRedistribution(ConnectorV2):
@@ -187,9 +189,9 @@ class RewardRedistribution(ConnectorV2):
                     self._start_async_fit()
                 else:
                     start = time.perf_counter()
-                    trans_steps, inv_steps = self._fit_steps()
+                    trans_steps, inv_steps, batch_size = self._fit_steps()
                     info = self.decomposer.fit(self.buffer.as_batch(), trans_steps=trans_steps,
-                                               inv_steps=inv_steps)
+                                               inv_steps=inv_steps, batch_size=batch_size)
                     timing["fit_seconds"] = time.perf_counter() - start
                     timing["fit_wait_seconds"] = timing["fit_seconds"]
                     self._finish_fit(info)
@@ -220,13 +222,16 @@ class RewardRedistribution(ConnectorV2):
             raise RuntimeError("fit_every=None needs the number of agents: no episodes seen yet")
         return default_fit_every(self._dims[2])
 
-    def _fit_steps(self) -> tuple[int, int]:
-        """(Phi_trans, Phi_inv) updates of the next fit: the warm-up fit's for the first."""
+    def _fit_steps(self) -> tuple[int, int, int]:
+        """The next fit's budget, passed whole to the decomposer's ``fit``: (Phi_trans
+        updates, Phi_inv updates -- 0 for a decomposer without one --, minibatch episodes);
+        the warm-up fit's updates for the first."""
         c = self.cfg
+        trans, inv = c.trans_steps, c.inv_steps
         if self.n_fits == 0:
-            return (c.trans_steps if c.warmup_trans_steps is None else c.warmup_trans_steps,
-                    c.inv_steps if c.warmup_inv_steps is None else c.warmup_inv_steps)
-        return c.trans_steps, c.inv_steps
+            trans = trans if c.warmup_trans_steps is None else c.warmup_trans_steps
+            inv = inv if c.warmup_inv_steps is None else c.warmup_inv_steps
+        return trans, inv if getattr(self.decomposer, "trains_inv", True) else 0, c.fit_batch_size
 
     def _finish_fit(self, info: dict[str, float]) -> None:
         self.last_fit = {k: float(v) for k, v in info.items()}
@@ -273,8 +278,7 @@ class RewardRedistribution(ConnectorV2):
                              f"{self._dims} to {dims}")
 
     def _new_decomposer(self):
-        model = LEARNED[self.cfg.method](*self._dims, self.cfg.seed,
-                                         self.cfg.decomposer_options())
+        model = LEARNED[self.cfg.method](*self._dims, self.cfg.seed, dict(self.cfg.decomposer))
         if self.cfg.ready_r2 is not None and getattr(getattr(model, "config", None),
                                                      "val_fraction", None) == 0:
             raise ValueError("ready_r2 reads the held-out R^2 of Q, but the decomposer holds "
@@ -343,9 +347,9 @@ class RewardRedistribution(ConnectorV2):
         }
 
     def set_state(self, state: dict[str, Any]) -> None:
-        saved = RedistributionConfig.from_dict(state["config"])
-        if saved.method != self.cfg.method:
-            raise ValueError(f"checkpoint was trained with method {saved.method!r}, "
+        saved = state["config"].get("method", "cast")  # not rebuilt: older keys stay readable
+        if saved != self.cfg.method:
+            raise ValueError(f"checkpoint was trained with method {saved!r}, "
                              f"this run uses {self.cfg.method!r}")
         self.iteration, self.since_fit = state["iteration"], state["since_fit"]
         self.n_fits, self.agent_ids = state["n_fits"], state["agent_ids"]

@@ -24,6 +24,7 @@ from cast_rllib.decomposition.normalization import RunningMoments
 INFERENCE_CHUNK = 1024  # episodes per forward pass at inference and held-out scoring
 STATS_CHUNK = 1024  # episodes per update of the observation statistics
 MIN_SPLIT_EPISODES = 20  # smaller batches get no held-out split (every episode trains)
+OBS_NORM_EPS = 1e-4  # ours: floor of the running std that standardises the observations
 
 
 class Inputs:
@@ -65,14 +66,17 @@ def heldout_r2(val: Inputs | None, mse: float) -> float:
 
 class DecomposerBase:
     """Common state and helpers; ``config`` needs ``obs_dim``, ``n_actions``, ``n_agents``,
-    ``seed``, ``batch_size``, ``use_next_obs``, ``obs_vectors``, ``obs_vector_eps``,
-    ``obs_norm_eps``, ``val_fraction`` and ``val_max_episodes``."""
+    ``seed`` and ``obs_vectors`` (:meth:`_split`: ``val_fraction``).
+
+    The fit budget is the caller's, passed to every ``fit`` (decision "fit-budget"); a model
+    without an inverse model (``trains_inv`` False) takes ``inv_steps = 0`` only."""
 
     method = "base"
+    trains_inv = False  # whether fit trains a Phi_inv (inv_steps)
 
     def __init__(self, config: Any) -> None:
         self.config = config
-        self.features = ObsFeatures(config.obs_dim, config.obs_vectors, config.obs_vector_eps)
+        self.features = ObsFeatures(config.obs_dim, config.obs_vectors)
         self.obs_stats = RunningMoments(self.features.n_features)
         self.q_stats = RunningMoments(1)
         self.steps_stats = RunningMoments(1)  # real agent-steps per episode
@@ -118,7 +122,9 @@ class DecomposerBase:
             raise
 
     def _load_base_state(self, state: dict[str, Any], structural: tuple[str, ...]) -> None:
-        saved = type(self.config).from_dict(state["config"])
+        """``structural``: config fields that must equal the saved ones; the saved config goes
+        through ``from_saved`` (the migration of an earlier version's fields)."""
+        saved = type(self.config).from_saved(state["config"])
         for key in structural:
             if getattr(saved, key) != getattr(self.config, key):
                 raise ValueError(f"load_state_dict: saved {key}={getattr(saved, key)!r} differs "
@@ -136,8 +142,19 @@ class DecomposerBase:
             raise ValueError(f"expected a TrajectoryBatch, got {type(batch).__name__}")
         c = self.config
         batch.check_compatible(c.obs_dim, c.n_actions, c.n_agents)
-        if c.use_next_obs and batch.next_obs is None:
-            raise ValueError("next_obs: required by CASTConfig.use_next_obs=True, but missing")
+
+    def _fit_budget(self, trans_steps: int, inv_steps: int, batch_size: int
+                    ) -> tuple[int, int, int]:
+        """A fit's budget as integers; a negative count, a batch below 1 or Phi_inv updates
+        for a model without one raise ``ValueError``."""
+        budget = int(trans_steps), int(inv_steps), int(batch_size)
+        if min(budget[:2]) < 0 or budget[2] < 1:
+            raise ValueError("fit: trans_steps and inv_steps must be >= 0 and batch_size >= 1, "
+                             f"got {budget}")
+        if budget[1] and not self.trains_inv:
+            raise ValueError(f"fit: {self.method} has no Phi_inv, so inv_steps must be 0 (its "
+                             f"updates are trans_steps), got {budget[1]}")
+        return budget
 
     def _update_statistics(self, batch: TrajectoryBatch) -> None:
         """Running statistics of the real steps' observation features, Q and episode lengths;
@@ -169,9 +186,7 @@ class DecomposerBase:
         An episode's side is a function of its content (a hash of its first observations and
         Q), not of its position: a buffer that grows or turns over between fits keeps every
         episode on the side it was on, so the held-out score of a later fit never rates a
-        state on episodes that an earlier fit trained on. ``val_max_episodes`` caps the
-        held-out episodes that are scored (those of smallest hash); the other held-out
-        episodes are not trained on either, so the guarantee stands.
+        state on episodes that an earlier fit trained on.
         """
         n = batch.n_episodes
         if n < MIN_SPLIT_EPISODES or self.config.val_fraction == 0:
@@ -182,25 +197,19 @@ class DecomposerBase:
                                                      digest_size=8).digest(), "little")
                       for i in range(n)], dtype=np.uint64) / float(2**64)
         is_val = u < self.config.val_fraction
-        train, val = np.flatnonzero(~is_val), np.flatnonzero(is_val)
-        cap = self.config.val_max_episodes
-        if cap is not None and val.size > cap:  # score the cap of smallest hash; the rest
-            val = np.sort(val[np.argsort(u[val], kind="stable")[:cap]])  # stays unused
-        return self.rng.permutation(train), val
+        return self.rng.permutation(np.flatnonzero(~is_val)), np.flatnonzero(is_val)
 
-    def _minibatches(self, batch: TrajectoryBatch, idx: np.ndarray, steps: int
-                     ) -> Iterator[Inputs]:
-        size = min(self.config.batch_size, idx.size)
+    def _minibatches(self, batch: TrajectoryBatch, idx: np.ndarray, steps: int,
+                     batch_size: int) -> Iterator[Inputs]:
+        size = min(batch_size, idx.size)
         for _ in range(steps):
             yield self._inputs(batch, self.rng.choice(idx, size=size, replace=False))
 
     def _inputs(self, batch: TrajectoryBatch, idx: np.ndarray | slice) -> Inputs:
         c = self.config
         mean = self.obs_stats.mean.astype(np.float32)
-        std = self.obs_stats.std(c.obs_norm_eps).astype(np.float32)
+        std = self.obs_stats.std(OBS_NORM_EPS).astype(np.float32)
         x = (self.features(batch.obs[idx]) - mean) / std
-        if c.use_next_obs:
-            x = np.concatenate([x, (self.features(batch.next_obs[idx]) - mean) / std], axis=-1)
         mask = batch.mask[idx]
         actions = np.where(mask[..., None], batch.actions[idx], 0)
         a = torch.nn.functional.one_hot(torch.as_tensor(actions), c.n_actions).float()

@@ -3,8 +3,8 @@
 Shapes: ``obs [B, T, N, D]`` float32, ``actions [B, T, N]`` int64 (discrete),
 ``episode_return [B]`` float32 (the episodic return Q, paper Eq. 2), ``mask [B, T]`` bool
 (True = a real step; episodes shorter than T are padded at the end), and optionally
-``next_obs [B, T, N, D]`` (the observation after each step: MPE computes the reward on the
-post-step state, so ``CASTConfig.use_next_obs`` feeds it to the reward model).
+``next_obs [B, T, N, D]`` (the observation after each step; the team baselines read it, the
+reward models do not: decision "next-obs-off").
 Ground-truth rewards are deliberately not part of this type.
 """
 

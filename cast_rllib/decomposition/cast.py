@@ -11,17 +11,17 @@ return Q alone (Algorithm 1, lines 7-18):
    of ``r_tilde`` (Phi_trans output, gradients stopped) + KL(encoder || prior) + lambda sum C,
    with a reparameterised (sampled) latent.
 
-The reward used for policy learning is the prior's mean ``phi_f(C^n * o_t^n, a_t^n)`` by default
-(``CASTConfig.reward_network = "phi_f"``, decision "reward-network"); ``"phi_enc"`` gives the
-encoder's posterior mean, the paper's choice (Sec. 2.3: "the prediction of r_t^n from phi_enc is
-more informative"). Either is identifiable up to a monotone transform (Prop. 2.1).
+The reward used for policy learning is the prior's mean ``phi_f(C^n * o_t^n, a_t^n)`` (decision
+"reward-network"); ``individual_rewards(batch, "phi_enc")`` gives the encoder's posterior mean,
+the paper's choice (Sec. 2.3: "the prediction of r_t^n from phi_enc is more informative").
+Either is identifiable up to a monotone transform (Prop. 2.1).
 
-Numerics (ours, see :class:`CASTConfig`): observations are standardised with running
-statistics; ``L_trans`` regresses ``(Q - b * #agent-steps) / std(Q)`` with ``b`` the running
-mean of Q per agent-step (so ``r_tilde = std(Q) * Phi_trans + b``); ``r_tilde`` is mapped per
-agent onto N(0, 1) through its quantiles for the iVAE (``rt_normalisation = "rank_gauss"``,
-decision "rank-gauss"); a validation split of each fit's batch selects, label-free, the best
-Phi_trans (held-out ``L_trans``) and Phi_inv (held-out negative ELBO) seen during that fit.
+Numerics (ours): observations are standardised with running statistics; ``L_trans`` regresses
+``(Q - b * #agent-steps) / std(Q)`` with ``b`` the running mean of Q per agent-step (so
+``r_tilde = std(Q) * Phi_trans + b``); ``r_tilde`` is mapped per agent onto N(0, 1) through its
+quantiles for the iVAE (decision "rank-gauss"); a validation split of each fit's batch selects,
+label-free, the best Phi_trans (held-out ``L_trans``) and Phi_inv (held-out negative ELBO) seen
+during that fit.
 """
 
 from __future__ import annotations
@@ -36,30 +36,34 @@ import torch
 from cast_rllib.decomposition.base import (INFERENCE_CHUNK, MIN_SPLIT_EPISODES, DecomposerBase,
                                            Inputs, heldout_r2)
 from cast_rllib.decomposition.batch import TrajectoryBatch
-from cast_rllib.decomposition.config import LATENT_NETWORKS, CASTConfig
-from cast_rllib.decomposition.ivae import PhiInv
+from cast_rllib.decomposition.config import HIDDEN_FIELDS, CASTConfig
+from cast_rllib.decomposition.ivae import LATENT_NETWORKS, PhiInv
 from cast_rllib.decomposition.networks import TransNetwork
 
 
 RESTART_SEED_STRIDE = 1_000_003  # seeds of inv_restarts' extra Phi_inv inits
+# The default fit budget, for offline use; under RLlib the connector passes its own
+# (RedistributionConfig: trans_steps, inv_steps, fit_batch_size; decision "fit-budget").
+TRANS_STEPS = 50  # Phi_trans updates per fit (Table A3 "train_batches")
+INV_STEPS = 60  # Phi_inv updates per fit (Table A3)
+BATCH_SIZE = 512  # episodes per minibatch (I.4: "we sample 512 trajectories")
 
 
 class CASTModel(DecomposerBase):
     """The CAST reward decomposer (``method = "cast"``); see the module docstring."""
 
     method = "cast"
-    trains_inv = True  # CAST-L / CA-T only need Phi_trans
+    trains_inv = True  # CAST-L / CA-T build no Phi_inv
 
     def __init__(self, config: CASTConfig) -> None:
         super().__init__(config)
         c = config
-        self.feat_dim = self.features.n_features * (2 if c.use_next_obs else 1)
+        self.feat_dim = self.features.n_features
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(c.seed)
             self.phi_trans = TransNetwork(self.feat_dim, c.n_actions, c.n_agents,
-                                          hidden=c.trans_hidden, slope=c.leaky_relu_slope,
-                                          zero_output=c.trans_zero_init)
-            self.phi_inv = self._new_phi_inv()
+                                          hidden=c.trans_hidden)
+            self.phi_inv = self._new_phi_inv() if self.trains_inv else None
         self.opt_trans = torch.optim.Adam(self.phi_trans.parameters(), lr=c.lr_trans)
         self.rt_mean = np.zeros(c.n_agents)
         self.n_fits = 0
@@ -67,32 +71,33 @@ class CASTModel(DecomposerBase):
         self.inv_updates = 0
 
     # ================================================================ public API
-    def fit(self, batch: TrajectoryBatch, trans_steps: int | None = None,
-            inv_steps: int | None = None) -> dict[str, float]:
-        """Continue training on minibatches of ``config.batch_size`` episodes from ``batch``.
+    def fit(self, batch: TrajectoryBatch, *, trans_steps: int = TRANS_STEPS,
+            inv_steps: int | None = None, batch_size: int = BATCH_SIZE) -> dict[str, float]:
+        """Continue training on minibatches of ``batch_size`` episodes from ``batch``.
 
         Algorithm 1: ``trans_steps`` Phi_trans updates, then ``inv_steps`` Phi_inv updates
-        (defaults: Table A3's 50 / 60). Returns the final losses (train and held-out).
+        (None: Table A3's 60, or 0 for CAST-L / CA-T, which have no Phi_inv). The budget is
+        the caller's: under RLlib the connector passes all three at every fit (decision
+        "fit-budget"), the defaults are the paper's. Returns the final losses (train and
+        held-out).
         """
         self._check(batch)
-        c = self.config
-        trans_steps = c.trans_steps if trans_steps is None else int(trans_steps)
-        inv_steps = c.inv_steps if inv_steps is None else int(inv_steps)
-        if trans_steps < 0 or inv_steps < 0:
-            raise ValueError("trans_steps and inv_steps must be >= 0")
-        if self.trains_inv and inv_steps > 0 and self.trans_updates + trans_steps == 0:
+        if inv_steps is None:
+            inv_steps = INV_STEPS if self.trains_inv else 0
+        trans_steps, inv_steps, batch_size = self._fit_budget(trans_steps, inv_steps, batch_size)
+        if inv_steps > 0 and self.trans_updates + trans_steps == 0:
             raise ValueError("fit: Phi_trans has never been trained; the iVAE needs its output")
         self._update_statistics(batch)
         train_idx, val_idx = self._split(batch)
         val = self._inputs(batch, val_idx) if val_idx.size else None
         info: dict[str, float] = {}
 
-        info.update(self._fit_trans(batch, train_idx, val, trans_steps))
+        info.update(self._fit_trans(batch, train_idx, val, trans_steps, batch_size))
         frozen_rt = FrozenRt(self._frozen_rt, batch.n_episodes, batch.horizon,
                              self.config.n_agents)
         self._update_rt_statistics(batch, train_idx, frozen_rt)
-        if self.trains_inv and inv_steps > 0:
-            info.update(self._fit_inv(batch, train_idx, val, inv_steps, frozen_rt))
+        if inv_steps > 0:
+            info.update(self._fit_inv(batch, train_idx, val, inv_steps, batch_size, frozen_rt))
         self.n_fits += 1
         if self.learns_causal_mask:
             info["mask_density"] = float(self.causal_mask(hard=True).astype(bool).mean())
@@ -109,8 +114,9 @@ class CASTModel(DecomposerBase):
                            ) -> np.ndarray:
         """The individual reward ``r [B, T, N]`` as the mean of the latent under the hard mask
         (Eq. A42): phi_enc's posterior mean (paper Sec. 2.3, the default) or, ``network=
-        "phi_f"``, the prior's mean (which reads no ``r_tilde``; see ``reward_network``)."""
+        "phi_f"``, the prior's mean (which reads no ``r_tilde``; the redistributed one)."""
         self._check(batch)
+        self._need_phi_inv()
         if network not in LATENT_NETWORKS:
             raise ValueError(f"network must be one of {LATENT_NETWORKS}, got {network!r}")
         needs_rt = network == "phi_enc"  # the prior reads no r_tilde: skip Phi_trans
@@ -119,53 +125,61 @@ class CASTModel(DecomposerBase):
 
     @property
     def learns_causal_mask(self) -> bool:
-        """Whether the causal mask is learned (CAST; CAST-L and CA-T never train Phi_inv, so
-        theirs is its untrained init and is not reported)."""
+        """Whether the model has a causal mask (CAST; CAST-L and CA-T have no Phi_inv)."""
         return self.trains_inv
+
+    def _need_phi_inv(self) -> None:
+        if self.phi_inv is None:
+            raise ValueError(f"{self.method} has no Phi_inv (no latent r, no causal mask)")
 
     def causal_mask(self, hard: bool = True) -> np.ndarray:
         """``C = sigmoid(phi_cau) [N, D]``; ``hard``: entries below the threshold are 0
         (Eq. A42)."""
+        self._need_phi_inv()
         return self.phi_inv.causal_mask(hard)
 
     def redistribute(self, batch: TrajectoryBatch) -> np.ndarray:
-        """The per-step, per-agent reward used for policy learning (CAST: ``r`` from
-        ``config.reward_network``)."""
-        return self.individual_rewards(batch, self.config.reward_network)
+        """The per-step, per-agent reward used for policy learning (CAST: phi_f's ``r``,
+        decision "reward-network")."""
+        return self.individual_rewards(batch, "phi_f")
 
     def state_dict(self) -> dict[str, Any]:
+        """The model's state; CAST-L / CA-T hold no ``phi_inv`` (those saved by earlier
+        versions, with an untrained one, load: it is ignored)."""
+        inv = {} if self.phi_inv is None else {"phi_inv": self.phi_inv.state_dict()}
         return {
             **self._base_state(),
             "phi_trans": copy.deepcopy(self.phi_trans.state_dict()),
             "opt_trans": copy.deepcopy(self.opt_trans.state_dict()),
-            "phi_inv": self.phi_inv.state_dict(), "rt_mean": self.rt_mean.copy(),
+            **inv, "rt_mean": self.rt_mean.copy(),
             "counters": (self.n_fits, self.trans_updates, self.inv_updates),
         }
 
     def _load_state(self, state: dict[str, Any]) -> None:
-        self._load_base_state(state, ("obs_dim", "n_actions", "n_agents", "use_next_obs",
-                                      "obs_vectors", "rt_normalisation", "trans_hidden",
-                                      "prior_hidden", "encoder_hidden", "decoder_hidden"))
+        self._load_base_state(state, ("obs_dim", "n_actions", "n_agents", "obs_vectors",
+                                      *HIDDEN_FIELDS))
         self.phi_trans.load_state_dict(state["phi_trans"])
         self.opt_trans.load_state_dict(state["opt_trans"])
-        self.phi_inv.load_state_dict(state["phi_inv"])
+        if self.phi_inv is not None:
+            self.phi_inv.load_state_dict(state["phi_inv"])
         self.rt_mean = np.array(state["rt_mean"])
         self.n_fits, self.trans_updates, self.inv_updates = state["counters"]
 
     # ============================================================ training steps
     def _fit_trans(self, batch: TrajectoryBatch, train_idx: np.ndarray, val: Inputs | None,
-                   steps: int) -> dict[str, float]:
+                   steps: int, batch_size: int) -> dict[str, float]:
         """Phi_trans updates on L_trans (Sec. 2.3), keeping the best held-out state."""
         trans = self.phi_trans
         loss, best = self._train_selected(
-            batch, train_idx, val, steps, lambda inp: self._return_errors(inp).mean(),
+            batch, train_idx, val, steps, batch_size,
+            lambda inp: self._return_errors(inp).mean(),
             self.opt_trans, self._val_trans,
             lambda: copy.deepcopy(trans.state_dict()), trans.load_state_dict)
         self.trans_updates += steps
         return {"loss_trans": loss, "val_loss_trans": best, "val_r2_trans": heldout_r2(val, best)}
 
     def _fit_inv(self, batch: TrajectoryBatch, train_idx: np.ndarray, val: Inputs | None,
-                 steps: int, frozen_rt: "FrozenRt") -> dict[str, float]:
+                 steps: int, batch_size: int, frozen_rt: "FrozenRt") -> dict[str, float]:
         """Phi_inv updates on L_ELBO (Eq. 5), keeping the best held-out state, then the
         latent conventions (:meth:`PhiInv.calibrate`) on a sample of the training episodes.
         In the first iVAE fit, ``inv_restarts`` inits are trained alike (the model's own first)
@@ -186,7 +200,7 @@ class CASTModel(DecomposerBase):
                 self.phi_inv = self._new_phi_inv(k)
             head = self.phi_inv
             runs.append((*self._train_selected(
-                batch, train_idx, val, steps,
+                batch, train_idx, val, steps, batch_size,
                 lambda inp: head.loss(inp, frozen_rt(inp), self.torch_gen), head.opt,
                 score, head.params_state, head.nets.load_state_dict), k, head))
             if k == 0:
@@ -207,22 +221,24 @@ class CASTModel(DecomposerBase):
         ``__init__`` from the seeded RNG, after Phi_trans)."""
         c = self.config
         if not restart:
-            return PhiInv(c, self.feat_dim, c.rt_normalisation, self.features.mask)
+            return PhiInv(c, self.feat_dim, self.features.mask)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(c.seed + restart * RESTART_SEED_STRIDE)
-            head = PhiInv(c, self.feat_dim, c.rt_normalisation, self.features.mask)
+            head = PhiInv(c, self.feat_dim, self.features.mask)
         head.normaliser.load_state_dict(self.phi_inv.normaliser.state_dict())
         return head
 
-    def _train_selected(self, batch, train_idx, val, steps, loss_fn, optimizer, val_fn,
-                        get_state, set_state) -> tuple[float, float]:
-        """``steps`` optimiser updates on ``loss_fn``; every ``select_every`` updates (and at the
-        end) score the held-out split with ``val_fn`` and finally restore the best state seen
-        (the starting state included). Returns (last train loss, best held-out loss)."""
+    def _train_selected(self, batch, train_idx, val, steps, batch_size, loss_fn, optimizer,
+                        val_fn, get_state, set_state) -> tuple[float, float]:
+        """``steps`` optimiser updates on ``loss_fn`` (minibatches of ``batch_size``); every
+        ``select_every`` updates (and at the end) score the held-out split with ``val_fn`` and
+        finally restore the best state seen (the starting state included). Returns (last
+        train loss, best held-out loss)."""
         select = self.config.select_every
         best = val_fn(val), get_state()
         loss = float("nan")
-        for step, inp in enumerate(self._minibatches(batch, train_idx, steps), start=1):
+        for step, inp in enumerate(self._minibatches(batch, train_idx, steps, batch_size),
+                                   start=1):
             loss_t = loss_fn(inp)
             optimizer.zero_grad(set_to_none=True)
             loss_t.backward()
@@ -261,9 +277,8 @@ class CASTModel(DecomposerBase):
         return score
 
     def _agent_shift(self) -> np.ndarray:
-        """Per-agent offsets (summing to 0) giving every agent's r_tilde the same mean."""
-        if not self.config.align_agents:
-            return np.zeros(self.config.n_agents)
+        """Per-agent offsets (summing to 0) giving every agent's r_tilde the same mean
+        (decision "align-agents")."""
         return self.rt_mean.mean() - self.rt_mean
 
     # ================================================================== helpers
@@ -283,14 +298,15 @@ class CASTModel(DecomposerBase):
 
     def _update_rt_statistics(self, batch: TrajectoryBatch, idx: np.ndarray,
                               frozen_rt: "FrozenRt") -> None:
-        """Per-agent mean of r_tilde (``align_agents``) and Phi_inv's normaliser, on a sample
-        of the fit's training episodes."""
+        """Per-agent mean of r_tilde (:meth:`_agent_shift`) and Phi_inv's normaliser, on a
+        sample of the fit's training episodes."""
         if self.trans_updates == 0:
             return
         inp = self._inputs(batch, idx[: self.config.stats_episodes])
         real = frozen_rt(inp)[inp.m.bool()].numpy()  # [M, N]
         self.rt_mean = real.mean(axis=0).astype(np.float64)
-        self.phi_inv.normaliser.fit(real, self.inv_updates)
+        if self.phi_inv is not None:
+            self.phi_inv.normaliser.fit(real)
 
 
 class FrozenRt:
@@ -313,7 +329,8 @@ class FrozenRt:
 
 
 class CASTLinear(CASTModel):
-    """CAST-L (Sec. 3.2): redistributes Phi_trans's transformed rewards (linear assignment)."""
+    """CAST-L (Sec. 3.2): redistributes Phi_trans's transformed rewards (linear assignment);
+    it builds, trains and saves Phi_trans only."""
 
     method = "cast_l"
     trains_inv = False
@@ -324,7 +341,7 @@ class CASTLinear(CASTModel):
 
 class CATeam(CASTModel):
     """CA-T (Sec. 3.2): the per-step team reward ``sum_n r_tilde_t^n`` to every agent
-    (temporal credit assignment only)."""
+    (temporal credit assignment only; Phi_trans only, as CAST-L)."""
 
     method = "ca_t"
     trains_inv = False

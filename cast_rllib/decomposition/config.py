@@ -1,24 +1,66 @@
-"""Configuration of the CAST generative model (paper Sec. 2.3, Appendix I, Tables A2/A3)."""
+"""Configuration of the CAST generative model (paper Sec. 2.3, Appendix I, Tables A2/A3).
+
+:class:`CASTConfig` holds the sizes, the paper's hyper-parameters and the options a user sets.
+The fit budget (updates, minibatch) is an argument of ``CASTModel.fit`` (decision
+"fit-budget"); the numerics are constants of the modules that use them. ``from_saved``
+migrates the config of a state saved by an earlier version (``REMOVED``).
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 from dataclasses import dataclass
 from typing import Any
 
-from cast_rllib.configuration import check_keys
-from cast_rllib.decomposition.features import check_obs_vector_eps, check_obs_vectors
-from cast_rllib.decomposition.rt_normalisation import NORMALISATIONS
+from cast_rllib.configuration import ANY, check_field_types, check_keys, without_removed
+from cast_rllib.decomposition.base import OBS_NORM_EPS
+from cast_rllib.decomposition.features import OBS_VECTOR_EPS, check_obs_vectors
+from cast_rllib.decomposition.ivae import MAX_LOGVAR, MIN_LOGVAR
+from cast_rllib.decomposition.networks import (DECODER_LOGVAR_INIT, LEAKY_RELU_SLOPE,
+                                               MASK_INIT_LOGIT)
+from cast_rllib.decomposition.rt_normalisation import RT_KNOTS
 
-ORIENT_REFERENCES = ("decoder", "r_tilde")  # CASTConfig.orient_reference
-LATENT_NETWORKS = ("phi_enc", "phi_f")  # the iVAE networks that give a mean of the latent r_t^n
 HIDDEN_FIELDS = ("trans_hidden", "prior_hidden", "encoder_hidden", "decoder_hidden")
 
 
-def _is_real(value: Any) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+def budget_removed(model: str, fields: dict[str, str]) -> dict[str, tuple[Any, str]]:
+    """``REMOVED`` entries of an earlier config's fit budget: field -> ``model.fit``'s argument
+    (the reward_redistribution key of the same name, ``batch_size``: ``fit_batch_size``)."""
+    return {name: (ANY, f"the fit budget is {model}.fit's {arg} (under RLlib: reward_"
+                        f"redistribution.{'fit_batch_size' if arg == 'batch_size' else arg})")
+            for name, arg in fields.items()}
+
+
+# Fields of earlier versions: name -> (the value it is fixed at, or ANY: it never took effect;
+# where the setting is now). A saved state holding that value loads (from_saved). COMMON: the
+# ones STASConfig had too.
+COMMON_REMOVED: dict[str, tuple[Any, str]] = {
+    "sign": (ANY, "it was never read; the policy-side sign is reward_redistribution.sign"),
+    "use_next_obs": (False, 'the model reads o_t only, decision "next-obs-off"'),
+    "align_agents": (True, 'the agents are always aligned, decision "align-agents"'),
+    "obs_norm_eps": (OBS_NORM_EPS, "base.OBS_NORM_EPS"),
+    "obs_vector_eps": (OBS_VECTOR_EPS, "features.OBS_VECTOR_EPS"),
+}
+REMOVED: dict[str, tuple[Any, str]] = {
+    **COMMON_REMOVED,
+    **budget_removed("CASTModel", {name: name for name in ("batch_size", "trans_steps",
+                                                             "inv_steps")}),
+    "trans_zero_init": (True, 'Phi_trans starts at 0, decision "zero-init-trans"'),
+    "rt_normalisation": ("rank_gauss", 'the rank-Gauss map, decision "rank-gauss"'),
+    "rt_warmup_inv_updates": (ANY, 'read by the scheduled map only, decision "rank-gauss"'),
+    "orient_latent": (True, 'the latent is always oriented, decision "orient-r-tilde"'),
+    "orient_reference": ("r_tilde", 'decision "orient-r-tilde"'),
+    "reward_network": ("phi_f", 'redistribute reads phi_f, decision "reward-network"; '
+                                'individual_rewards(batch, "phi_enc") reads the encoder'),
+    "val_max_episodes": (None, "every held-out episode is scored"),
+    "leaky_relu_slope": (LEAKY_RELU_SLOPE, "networks.LEAKY_RELU_SLOPE"),
+    "mask_init_logit": (MASK_INIT_LOGIT, "networks.MASK_INIT_LOGIT"),
+    "decoder_logvar_init": (DECODER_LOGVAR_INIT, "networks.DECODER_LOGVAR_INIT"),
+    "min_logvar": (MIN_LOGVAR, "ivae.MIN_LOGVAR"),
+    "max_logvar": (MAX_LOGVAR, "ivae.MAX_LOGVAR"),
+    "rt_knots": (RT_KNOTS, "rt_normalisation.RT_KNOTS"),
+}
 
 
 @dataclass
@@ -26,82 +68,37 @@ class CASTConfig:
     """Sizes, hyper-parameters and options of :class:`~cast_rllib.decomposition.CASTModel`.
 
     Values from the paper are marked (Table A2 = network sizes, Table A3 = hyper-parameters);
-    every other number is ours and says so.
+    every other number is ours and cites the decision (docs/decisions.md) that set it.
     """
 
     obs_dim: int
     n_actions: int
     n_agents: int
     seed: int = 0
-    # Policy-side sign of the recovered reward (paper 2.4: identifiable up to a monotone
-    # transform of unknown sign; the policy is trained with both signs and the better kept).
-    sign: int = 1
-    # Feed the post-step observation o_{t+1}^n too (ours; decision "next-obs-off").
-    use_next_obs: bool = False
 
     # --- networks (Table A2; LeakyReLU after every hidden layer) ---
     trans_hidden: tuple[int, ...] = (256, 128)  # Phi_trans: FC256-FC128-FC1
     prior_hidden: tuple[int, ...] = (64, 64)  # phi_f: FC64-FC64-FC1 (+ a log-variance output)
     encoder_hidden: tuple[int, ...] = (128, 64, 64)  # phi_enc: FC128-FC64-FC64-FC1 (+ log-var)
     decoder_hidden: tuple[int, ...] = (64, 64)  # phi_g: FC64-FC64-FCN
-    leaky_relu_slope: float = 0.01  # ours: torch's default slope
-    # Ours: Phi_trans's output layer starts at 0 (Q's baseline); decision "zero-init-trans".
-    trans_zero_init: bool = True
 
     # --- optimisation (Table A3 / Appendix I.4) ---
-    # Ours (Table A3: 5e-4, the I.4 text 1e-4); decision "lr-trans".
-    lr_trans: float = 1e-3
-    # The I.4 text's value (Table A3: 1e-4); decision "lr-inv".
-    lr_inv: float = 5e-4
-    batch_size: int = 512  # trajectories per minibatch (I.4: "we sample 512 trajectories")
-    trans_steps: int = 50  # Phi_trans updates per fit (Table A3 "train_batches")
-    inv_steps: int = 60  # Phi_inv updates per fit (Table A3)
-    # lambda of Eq. 5; Table A3 says 1e-3, ours 2e-2 with mask_lr (decision "mask-lr")
-    sparsity_lambda: float = 2e-2
+    lr_trans: float = 1e-3  # Table A3: 5e-4, the I.4 text 1e-4; decision "lr-trans"
+    lr_inv: float = 5e-4  # the I.4 text (Table A3: 1e-4); decision "lr-inv"
+    sparsity_lambda: float = 2e-2  # lambda of Eq. 5 (Table A3: 1e-3); decision "mask-lr"
     mask_threshold: float = 0.1  # Eq. A42: sigmoid(phi_cau) < 0.1 -> 0 at inference
-    mask_init_logit: float = 2.0  # ours: phi_cau starts at sigmoid(2) = 0.88 (all edges on)
-    # Adam step size of phi_cau (None: lr_inv). Ours, see decision "mask-lr".
-    mask_lr: float | None = 1e-2
+    mask_lr: float | None = 1e-2  # phi_cau's Adam step (None: lr_inv); decision "mask-lr"
 
-    # --- numerics (ours) ---
-    min_logvar: float = -7.0  # clamp of every Gaussian log-variance (stability)
-    max_logvar: float = 5.0
-    decoder_logvar_init: float = -2.0  # learned log-variance of p(r_tilde | r), per agent
-    # Ours: per-agent increasing map of r_tilde for the iVAE; decision "rank-gauss".
-    rt_normalisation: str = "rank_gauss"
-    # "rank_gauss_then_standardise" only: iVAE updates before the switch; decision "rank-gauss".
-    rt_warmup_inv_updates: int = 500
-    rt_knots: int = 201  # quantile knots of the rank-Gauss map
-    obs_norm_eps: float = 1e-4  # floor of the running std used to standardise observations
-    # Ours: dim pairs (i, j) adding log|(o_i, o_j)| (features.py); decision "obs-vectors-off".
+    # --- inputs and statistics (ours) ---
+    # Pairs (i, j) of observation dims adding log|(o_i, o_j)| (features.py); an option per N,
+    # decision "obs-vectors-off".
     obs_vectors: tuple[tuple[int, int], ...] = ()
-    obs_vector_eps: float = 1e-3  # ours: keeps the log finite at |v| = 0
-    # Ours: agent-episodes (episodes x N) of each fit's per-agent statistics of r_tilde and of
-    # the latent (4096 episodes at N=3, 819 at N=15); decision "stats-sample".
-    stats_agent_episodes: int = 12_288
+    stats_agent_episodes: int = 12_288  # each fit's statistics sample; decision "stats-sample"
 
-    # --- label-free model selection (ours; the iVAE is non-monotone in training steps) ---
+    # --- label-free model selection (ours; decision "heldout-selection") ---
     val_fraction: float = 0.1  # episodes of each fit's batch held out for selection
-    # At most this many held-out episodes are scored (None: all); selection's cost grows with
-    # the buffer (N=6, 80k episodes: 8k held out), the unscored ones stay out of training.
-    val_max_episodes: int | None = None
-    select_every: int = 20  # evaluate held-out losses every this many updates
-    # Ours: Phi_inv inits of the first fit, best held-out ELBO kept (needs val_fraction > 0);
-    # decision "inv-restarts".
-    inv_restarts: int = 3
-    # Latent orientation: flip each agent's latent so that raising it raises the return, as
-    # read by orient_reference (a label-free way to fix the per-agent sign).
-    orient_latent: bool = True
-    # Read from "decoder" (team-reward slope) or "r_tilde" (ours); decision "orient-r-tilde".
-    orient_reference: str = "r_tilde"
-    # Agent alignment (ours): r_tilde and r are identifiable only up to per-agent offsets
-    # (offsets summing to 0 leave L_trans unchanged) and per-agent monotone maps. With
-    # align_agents, every agent's r_tilde gets the same mean (shifts summing to 0, so the sum
-    # over agents still explains Q) and every agent's latent is standardised on the fit data,
-    # so one agent's rewards are comparable with another's (symmetric-agents convention).
-    align_agents: bool = True
-    # Network whose latent mean is redistributed, "phi_f" or "phi_enc"; decision "reward-network".
-    reward_network: str = "phi_f"
+    select_every: int = 20  # score the held-out episodes every this many updates
+    inv_restarts: int = 3  # Phi_inv inits of the first iVAE fit; decision "inv-restarts"
 
     @property
     def stats_episodes(self) -> int:
@@ -109,82 +106,41 @@ class CASTConfig:
         return max(1, self.stats_agent_episodes // self.n_agents)
 
     def __post_init__(self) -> None:
-        for name in ("obs_dim", "n_actions", "n_agents", "batch_size", "stats_agent_episodes",
-                     "inv_restarts"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"CASTConfig.{name} must be a positive integer, got {value!r}")
-        knots = self.rt_knots
-        if isinstance(knots, bool) or not isinstance(knots, int) or knots < 2:
-            raise ValueError(f"CASTConfig.rt_knots must be an integer >= 2, got {knots!r}")
-        for name in ("trans_steps", "inv_steps", "select_every", "rt_warmup_inv_updates"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ValueError(f"CASTConfig.{name} must be an integer >= 0, got {value!r}")
-        if self.sign not in (1, -1):
-            raise ValueError(f"CASTConfig.sign must be +1 or -1, got {self.sign!r}")
-        if self.reward_network not in LATENT_NETWORKS:
-            raise ValueError(f"CASTConfig.reward_network must be one of {LATENT_NETWORKS}, "
-                             f"got {self.reward_network!r}")
-        if self.orient_reference not in ORIENT_REFERENCES:
-            raise ValueError(f"CASTConfig.orient_reference must be one of {ORIENT_REFERENCES}, "
-                             f"got {self.orient_reference!r}")
-        if self.rt_normalisation not in NORMALISATIONS:
-            raise ValueError(f"CASTConfig.rt_normalisation must be one of {NORMALISATIONS}, "
-                             f"got {self.rt_normalisation!r}")
-        cap = self.val_max_episodes
-        if cap is not None and (isinstance(cap, bool) or not isinstance(cap, int) or cap < 1):
-            raise ValueError("CASTConfig.val_max_episodes must be None or a positive integer, "
-                             f"got {cap!r}")
-        if not 0.0 <= self.val_fraction < 0.5:
-            raise ValueError("CASTConfig.val_fraction must lie in [0, 0.5), "
-                             f"got {self.val_fraction}")
-        if self.inv_restarts > 1 and self.val_fraction == 0.0:
-            raise ValueError("CASTConfig.inv_restarts > 1 chooses by the held-out ELBO: it "
-                             "needs val_fraction > 0")
+        for name in HIDDEN_FIELDS:  # YAML / JSON give lists
+            if isinstance(getattr(self, name), list):
+                setattr(self, name, tuple(getattr(self, name)))
+        check_field_types(self, "CASTConfig field")
+        rules = [(name, getattr(self, name) >= 1, "be a positive integer") for name in (
+            "obs_dim", "n_actions", "n_agents", "stats_agent_episodes", "inv_restarts")]
+        rules += [(name, len(getattr(self, name)) > 0 and min(getattr(self, name)) > 0,
+                   "be a non-empty list of positive layer widths") for name in HIDDEN_FIELDS]
+        rules += [(name, 0 < getattr(self, name) < math.inf, "be a finite number > 0")
+                  for name in ("lr_trans", "lr_inv")]
+        rules += [
+            ("mask_lr", self.mask_lr is None or 0 < self.mask_lr < math.inf,
+             "be None or a finite number > 0"),
+            ("sparsity_lambda", 0 <= self.sparsity_lambda < math.inf, "be a finite number >= 0"),
+            ("mask_threshold", 0 <= self.mask_threshold < 1, "lie in [0, 1) (a sigmoid value)"),
+            ("val_fraction", 0 <= self.val_fraction < 0.5, "lie in [0, 0.5)"),
+            ("select_every", self.select_every >= 0, "be an integer >= 0"),
+            ("inv_restarts", self.inv_restarts == 1 or self.val_fraction > 0,
+             "be 1 with val_fraction 0 (restarts choose by the held-out ELBO)")]
+        for name, ok, want in rules:
+            if not ok:
+                raise ValueError(f"CASTConfig.{name} must {want}, got {getattr(self, name)!r}")
         self.obs_vectors = check_obs_vectors(self.obs_vectors, self.obs_dim, "CASTConfig")
-        check_obs_vector_eps(self.obs_vector_eps, "CASTConfig")
-        for name in ("lr_trans", "lr_inv", "leaky_relu_slope", "obs_norm_eps"):
-            value = getattr(self, name)
-            if not (_is_real(value) and math.isfinite(value) and value > 0):
-                raise ValueError(f"CASTConfig.{name} must be a finite number > 0, got {value!r}")
-        for name in ("sparsity_lambda", "mask_init_logit", "min_logvar", "max_logvar",
-                     "decoder_logvar_init"):
-            value = getattr(self, name)
-            if not (_is_real(value) and math.isfinite(value)):
-                raise ValueError(f"CASTConfig.{name} must be a finite number, got {value!r}")
-        if self.mask_lr is not None and not (_is_real(self.mask_lr) and math.isfinite(self.mask_lr)
-                                             and self.mask_lr > 0):
-            raise ValueError(f"CASTConfig.mask_lr must be None or a finite number > 0, got "
-                             f"{self.mask_lr!r}")
-        if self.sparsity_lambda < 0:
-            raise ValueError(f"CASTConfig.sparsity_lambda must be >= 0, got "
-                             f"{self.sparsity_lambda!r}")
-        if not (_is_real(self.mask_threshold) and 0.0 <= self.mask_threshold < 1.0):
-            raise ValueError("CASTConfig.mask_threshold must lie in [0, 1) (a sigmoid value), "
-                             f"got {self.mask_threshold!r}")
-        if not self.min_logvar < self.max_logvar:
-            raise ValueError(f"CASTConfig.min_logvar ({self.min_logvar}) must be < max_logvar "
-                             f"({self.max_logvar})")
-        for name in ("use_next_obs", "trans_zero_init", "orient_latent", "align_agents"):
-            if not isinstance(getattr(self, name), bool):
-                raise ValueError(f"CASTConfig.{name} must be true or false, got "
-                                 f"{getattr(self, name)!r}")
-        for name in HIDDEN_FIELDS:  # YAML / JSON give lists; a string stays invalid
-            value = getattr(self, name)
-            if isinstance(value, list):
-                value = tuple(value)
-                setattr(self, name, value)
-            if not (isinstance(value, tuple) and value and all(
-                    isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in value)):
-                raise ValueError(f"CASTConfig.{name} must be a non-empty list of positive "
-                                 f"layer widths, got {value!r}")
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> "CASTConfig":
-        """Build from a plain dict; unknown keys raise ``ValueError`` naming them."""
-        check_keys(cls, values, "CASTConfig key")
+        """Build from a plain dict; unknown or removed keys raise ``ValueError`` naming them."""
+        check_keys(cls, without_removed(values, REMOVED, "CASTConfig"), "CASTConfig key")
         return cls(**values)
+
+    @classmethod
+    def from_saved(cls, values: dict[str, Any]) -> "CASTConfig":
+        """The config of a saved state, migrated: ``REMOVED`` fields holding the value they
+        are fixed at are dropped; another value raises ``ValueError`` naming the setting."""
+        return cls.from_dict(without_removed(values, REMOVED, "CASTConfig", saved=True))
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -11,11 +11,12 @@ and Q only; which dimensions form vectors is the environment's layout, not its r
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
 import torch
+
+OBS_VECTOR_EPS = 1e-3  # ours: keeps log(|v| + eps) finite at |v| = 0
 
 
 def check_obs_vectors(vectors: Sequence[Sequence[int]], obs_dim: int, owner: str
@@ -34,18 +35,13 @@ def check_obs_vectors(vectors: Sequence[Sequence[int]], obs_dim: int, owner: str
     return tuple(out)
 
 
-def check_obs_vector_eps(eps: float, owner: str) -> None:
-    if isinstance(eps, bool) or not isinstance(eps, (int, float)) or not 0 < eps < math.inf:
-        raise ValueError(f"{owner}.obs_vector_eps must be a number > 0, got {eps!r}")
-
-
 class ObsFeatures:
-    """``o [..., D] -> [o, log(|(o_i, o_j)| + eps) for (i, j) in vectors] [..., D + P]``."""
+    """``o [..., D] -> [o, log(|(o_i, o_j)| + eps) for (i, j) in vectors] [..., D + P]``
+    (``eps`` = :data:`OBS_VECTOR_EPS`)."""
 
-    def __init__(self, obs_dim: int, vectors: Sequence[Sequence[int]], eps: float) -> None:
+    def __init__(self, obs_dim: int, vectors: Sequence[Sequence[int]]) -> None:
         self.obs_dim = obs_dim
         self.vectors = tuple(tuple(p) for p in vectors)
-        self.eps = eps
         self._i = np.array([p[0] for p in self.vectors], dtype=np.int64)
         self._j = np.array([p[1] for p in self.vectors], dtype=np.int64)
 
@@ -57,7 +53,7 @@ class ObsFeatures:
         if not self.vectors:
             return obs
         length = np.hypot(obs[..., self._i], obs[..., self._j])
-        return np.concatenate([obs, np.log(length + self.eps).astype(obs.dtype)], axis=-1)
+        return np.concatenate([obs, np.log(length + OBS_VECTOR_EPS).astype(obs.dtype)], axis=-1)
 
     def mask(self, c: torch.Tensor) -> torch.Tensor:
         """The causal mask ``c [N, D]`` extended to the features ``[N, D + P]``: a vector's

@@ -11,37 +11,39 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
 from cast_rllib.decomposition.base import INFERENCE_CHUNK, Inputs
-from cast_rllib.decomposition.config import LATENT_NETWORKS, CASTConfig
 from cast_rllib.decomposition.networks import InvNetworks, gaussian_kl, gaussian_nll
-from cast_rllib.decomposition.rt_normalisation import make_normaliser
+from cast_rllib.decomposition.rt_normalisation import RankGauss
+
+if TYPE_CHECKING:
+    from cast_rllib.decomposition.config import CASTConfig
+
+LATENT_NETWORKS = ("phi_enc", "phi_f")  # the networks that give a mean of the latent r_t^n
+MIN_LOGVAR, MAX_LOGVAR = -7.0, 5.0  # ours: clamp of every Gaussian log-variance (stability)
 
 
 class PhiInv:
-    """The iVAE ``[phi_cau, phi_f, phi_enc, phi_g]`` on ``h(r_tilde)``, ``h`` = ``normalisation``.
+    """The iVAE ``[phi_cau, phi_f, phi_enc, phi_g]`` on ``h(r_tilde)``, ``h`` = rank-Gauss.
 
     The networks are drawn from torch's global RNG at construction (the model seeds it)."""
 
-    def __init__(self, config: CASTConfig, feat_dim: int, normalisation: str,
+    def __init__(self, config: CASTConfig, feat_dim: int,
                  feature_mask: Callable[[torch.Tensor], torch.Tensor] | None = None) -> None:
         c = config
         self.config = config
-        self.normalisation = normalisation
         self.nets = InvNetworks(
             feat_dim, c.obs_dim, c.n_actions, c.n_agents, prior_hidden=c.prior_hidden,
             encoder_hidden=c.encoder_hidden, decoder_hidden=c.decoder_hidden,
-            slope=c.leaky_relu_slope, mask_init_logit=c.mask_init_logit,
-            decoder_logvar_init=c.decoder_logvar_init, feature_mask=feature_mask)
+            feature_mask=feature_mask)
         self.opt = torch.optim.Adam(self._param_groups(), lr=c.lr_inv)
-        self.normaliser = make_normaliser(normalisation, c.n_agents, c.rt_knots,
-                                          c.rt_warmup_inv_updates)
+        self.normaliser = RankGauss(c.n_agents)
         self.orientation = np.ones(c.n_agents)
-        # per network: (mean, std) of its latent means on the fit data (align_agents)
+        # per network: (mean, std) of its latent means on the fit data (see calibrate)
         self.latent_stats = {net: (np.zeros(c.n_agents), np.ones(c.n_agents))
                              for net in LATENT_NETWORKS}
 
@@ -61,15 +63,15 @@ class PhiInv:
         """Per step ``[B, T]``: reconstruction NLL of ``h(r_tilde)`` + KL(encoder || prior),
         summed over agents, with the reparameterised latent ``mu + sigma * eps`` (``eps``
         standard normal ``[B, T, N]``; Eq. 5 without sparsity)."""
-        c, nets = self.config, self.nets
+        nets = self.nets
         target = self.target(rt, inp)
         ctx = nets.masked_context(inp.x, inp.a, inp.e, torch.sigmoid(nets.phi_cau))
         mu_p, lv_p = nets.prior(ctx)
         mu_q, lv_q = nets.encoder(ctx, target)
-        lv_p = lv_p.clamp(c.min_logvar, c.max_logvar)
-        lv_q = lv_q.clamp(c.min_logvar, c.max_logvar)
+        lv_p = lv_p.clamp(MIN_LOGVAR, MAX_LOGVAR)
+        lv_q = lv_q.clamp(MIN_LOGVAR, MAX_LOGVAR)
         z = mu_q + torch.exp(0.5 * lv_q) * eps
-        dec_lv = nets.decoder_logvar.clamp(c.min_logvar, c.max_logvar)
+        dec_lv = nets.decoder_logvar.clamp(MIN_LOGVAR, MAX_LOGVAR)
         nll = gaussian_nll(target, nets.decoder(z), dec_lv).sum(-1)
         return nll + gaussian_kl(mu_q, lv_q, mu_p, lv_p).sum(-1)
 
@@ -129,42 +131,23 @@ class PhiInv:
         return (self.latent_means(inp, rt, network) - mean) / std * orient
 
     def calibrate(self, inp: Inputs, rt: torch.Tensor, chunk: int = INFERENCE_CHUNK) -> None:
-        """Label-free conventions for the latent (``orient_latent``, ``align_agents``): flip
-        agent n's latent if the return decreases in it (``_orientation_slope``), and
-        standardise each agent's encoder and prior means over ``inp`` (a sample of the fit data,
-        ``config.stats_episodes``), ``chunk`` episodes per forward pass."""
-        c = self.config
+        """Label-free conventions of the latent, on ``inp`` (a sample of the fit data,
+        ``config.stats_episodes``), ``chunk`` episodes per forward pass: standardise each
+        agent's encoder and prior means (decision "align-agents"), and flip agent n's latent
+        where phi_enc's mean covaries negatively with the agent's own Phi_trans output
+        ``r_tilde_n``, its share of Q (Eq. 4; decision "orient-r-tilde")."""
         real = inp.m.bool()
         parts = list(zip(inp.chunks(chunk), rt.split(chunk)))
-        # the prior's means are only needed for its standardisation (orientation reads phi_enc)
-        nets = LATENT_NETWORKS if c.align_agents else ("phi_enc",)
         with torch.no_grad():
             means = {net: torch.cat([self.latent_means(part, part_rt, net)
-                                     for part, part_rt in parts]) for net in nets}
-        if c.align_agents:
-            self.latent_stats = {
-                net: (mu[real].mean(dim=0).double().numpy(),
-                      np.maximum(mu[real].std(dim=0).double().numpy(), 1e-6))
-                for net, mu in means.items()}
-        if c.orient_latent:
-            slope = self._orientation_slope(means["phi_enc"], rt, inp.m)
-            self.orientation = np.where(slope < 0, -1.0, 1.0)
-
-    def _orientation_slope(self, mu: torch.Tensor, rt: torch.Tensor, m: torch.Tensor
-                           ) -> np.ndarray:
-        """Per agent, a label-free direction of "more return" along its latent mean ``mu``:
-        ``orient_reference = "decoder"``: the slope of the decoder's team reward
-        ``sum_m phi_g(r)_m`` in ``r_n``; ``"r_tilde"``: the covariance of ``mu_n`` with the
-        agent's own Phi_trans output ``r_tilde_n`` (its share of Q, Eq. 4)."""
-        if self.config.orient_reference == "r_tilde":
-            real = m.bool()
-            mu_r, rt_r = mu[real], rt[real]
-            return ((mu_r - mu_r.mean(0)) * (rt_r - rt_r.mean(0))).sum(dim=0).double().numpy()
-        z = mu.clone().requires_grad_(True)
-        self.nets.decoder(z).sum().backward()
-        slope = (z.grad * m[..., None]).sum(dim=(0, 1)).numpy()
-        self.nets.zero_grad(set_to_none=True)
-        return slope
+                                     for part, part_rt in parts]) for net in LATENT_NETWORKS}
+        self.latent_stats = {
+            net: (mu[real].mean(dim=0).double().numpy(),
+                  np.maximum(mu[real].std(dim=0).double().numpy(), 1e-6))
+            for net, mu in means.items()}
+        mu_r, rt_r = means["phi_enc"][real], rt[real]
+        slope = ((mu_r - mu_r.mean(0)) * (rt_r - rt_r.mean(0))).sum(dim=0).double().numpy()
+        self.orientation = np.where(slope < 0, -1.0, 1.0)
 
     # ------------------------------------------------------------------ state
     def params_state(self) -> dict[str, torch.Tensor]:

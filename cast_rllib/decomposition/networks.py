@@ -8,12 +8,16 @@ from collections.abc import Callable
 import torch
 from torch import nn
 
+LEAKY_RELU_SLOPE = 0.01  # ours: torch's default slope (Table A2 names LeakyReLU, no slope)
+MASK_INIT_LOGIT = 2.0  # ours: phi_cau starts at sigmoid(2) = 0.88, every edge on
+DECODER_LOGVAR_INIT = -2.0  # ours: the start of p(r_tilde | r)'s learned log-variance
 
-def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int, slope: float) -> nn.Sequential:
+
+def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequential:
     """FC layers of sizes ``hidden`` with LeakyReLU after each, then a linear output layer."""
     layers: list[nn.Module] = []
     for width in hidden:
-        layers += [nn.Linear(in_dim, width), nn.LeakyReLU(slope)]
+        layers += [nn.Linear(in_dim, width), nn.LeakyReLU(LEAKY_RELU_SLOPE)]
         in_dim = width
     layers.append(nn.Linear(in_dim, out_dim))
     return nn.Sequential(*layers)
@@ -34,17 +38,17 @@ class TransNetwork(nn.Module):
     """``Phi_trans(x, a, e) -> r_tilde`` (Sec. 2.3, Table A2: FC256-FC128-FC1).
 
     Per agent-step inputs (built by the model): ``x`` = standardised observation features
-    (``D`` or ``2D`` with the next observation), ``a`` = one-hot action, ``e`` = one-hot agent
-    index. ``zero_output``: the output layer starts at 0 (so does the first prediction).
+    (the observation and its ``obs_vectors`` lengths), ``a`` = one-hot action, ``e`` = one-hot agent
+    index. The output layer starts at 0, so the first prediction of Q is the baseline
+    (decision "zero-init-trans").
     """
 
     def __init__(self, feat_dim: int, n_actions: int, n_agents: int, *,
-                 hidden: tuple[int, ...], slope: float, zero_output: bool = False) -> None:
+                 hidden: tuple[int, ...]) -> None:
         super().__init__()
-        self.net = mlp(feat_dim + n_actions + n_agents, hidden, 1, slope)
-        if zero_output:
-            nn.init.zeros_(self.net[-1].weight)
-            nn.init.zeros_(self.net[-1].bias)
+        self.net = mlp(feat_dim + n_actions + n_agents, hidden, 1)
+        nn.init.zeros_(self.net[-1].weight)
+        nn.init.zeros_(self.net[-1].bias)
 
     def forward(self, x: torch.Tensor, a: torch.Tensor, e: torch.Tensor) -> torch.Tensor:
         """``[..., N, F]`` inputs -> ``[..., N]``."""
@@ -63,26 +67,24 @@ class InvNetworks(nn.Module):
 
     def __init__(self, feat_dim: int, obs_dim: int, n_actions: int, n_agents: int, *,
                  prior_hidden: tuple[int, ...], encoder_hidden: tuple[int, ...],
-                 decoder_hidden: tuple[int, ...], slope: float, mask_init_logit: float,
-                 decoder_logvar_init: float,
+                 decoder_hidden: tuple[int, ...],
                  feature_mask: Callable[[torch.Tensor], torch.Tensor] | None = None) -> None:
         super().__init__()
         self.feature_mask = feature_mask  # C [N, D] -> the mask of the features (features.py)
         ctx = feat_dim + n_actions + n_agents
-        self.phi_cau = nn.Parameter(torch.full((n_agents, obs_dim), float(mask_init_logit)))
-        self.phi_f = mlp(ctx, prior_hidden, 2, slope)
-        self.phi_enc = mlp(ctx + n_agents, encoder_hidden, 2, slope)
-        self.phi_g = mlp(n_agents, decoder_hidden, n_agents, slope)
-        self.decoder_logvar = nn.Parameter(torch.full((n_agents,), float(decoder_logvar_init)))
+        self.phi_cau = nn.Parameter(torch.full((n_agents, obs_dim), MASK_INIT_LOGIT))
+        self.phi_f = mlp(ctx, prior_hidden, 2)
+        self.phi_enc = mlp(ctx + n_agents, encoder_hidden, 2)
+        self.phi_g = mlp(n_agents, decoder_hidden, n_agents)
+        self.decoder_logvar = nn.Parameter(torch.full((n_agents,), DECODER_LOGVAR_INIT))
 
     def masked_context(self, x: torch.Tensor, a: torch.Tensor, e: torch.Tensor,
                        c: torch.Tensor) -> torch.Tensor:
-        """``[C^n * x, a, e]``; the mask ``c [N, D]`` (extended to the observation features,
-        if any) applies to each feature block of ``x`` (observation, next observation)."""
+        """``[C^n * x, a, e]``; the mask ``c [N, D]`` is extended to the observation
+        features, if any."""
         if self.feature_mask is not None:
             c = self.feature_mask(c)
-        reps = x.shape[-1] // c.shape[-1]
-        return torch.cat([x * c.repeat(1, reps), a, e], dim=-1)
+        return torch.cat([x * c, a, e], dim=-1)
 
     def prior(self, ctx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         out = self.phi_f(ctx)

@@ -15,8 +15,11 @@ class RewardDecomposer(Protocol):
 
     method: str
 
-    def fit(self, batch: TrajectoryBatch, **kwargs: Any) -> dict[str, float]:
-        """Continue training on ``batch``; return final losses (names are model-specific)."""
+    def fit(self, batch: TrajectoryBatch, *, trans_steps: int, inv_steps: int,
+            batch_size: int) -> dict[str, float]:
+        """Continue training on ``batch`` with this budget (the caller's, decision
+        "fit-budget"; the connector passes ``inv_steps = 0`` where the model's ``trains_inv``
+        is False); return final losses (names are model-specific)."""
 
     def redistribute(self, batch: TrajectoryBatch) -> np.ndarray:
         """Rewards ``[B, T, N]`` for policy learning; 0 at masked steps."""

@@ -36,64 +36,67 @@ import numpy as np
 import torch
 from torch import nn
 
-from cast_rllib.configuration import check_keys
+from cast_rllib.configuration import ANY, check_keys, without_removed
 from cast_rllib.decomposition.base import DecomposerBase, Inputs
 from cast_rllib.decomposition.batch import TrajectoryBatch
-from cast_rllib.decomposition.features import check_obs_vector_eps, check_obs_vectors
+from cast_rllib.decomposition.config import COMMON_REMOVED, budget_removed
+from cast_rllib.decomposition.features import check_obs_vectors
+
+# The default fit budget (the STAS code's settings), for offline use; under RLlib the
+# connector passes its own (decision "fit-budget"): its trans_steps are STAS's updates.
+STEPS = 50  # updates per fit
+BATCH_SIZE = 256  # episodes per minibatch
+# Fields of earlier versions, as CASTConfig's REMOVED (a saved state with them loads).
+REMOVED: dict[str, tuple[Any, str]] = {
+    **COMMON_REMOVED,
+    **budget_removed("STASModel", {"batch_size": "batch_size", "steps": "trans_steps"}),
+    "val_fraction": (ANY, "it was never read: STAS keeps the last state"),
+    "val_max_episodes": (ANY, "it was never read"),
+}
 
 
 @dataclass
 class STASConfig:
-    """STAS sizes and optimisation (defaults: the STAS code's settings; others marked ours)."""
+    """STAS sizes and optimisation (defaults: the STAS code's settings; others marked ours).
+    The fit budget is an argument of :meth:`STASModel.fit`."""
 
     obs_dim: int
     n_actions: int
     n_agents: int
     seed: int = 0
-    sign: int = 1
     embed_dim: int = 128
     n_layers: int = 3
     n_heads: int = 4
     n_coalitions: int = 5  # Monte-Carlo permutations per training step
     lr: float = 5e-4
     weight_decay: float = 1e-5
-    batch_size: int = 256
-    steps: int = 50  # updates per fit (the connector fits every 10 iterations)
     max_len: int = 128  # ours: longest episode supported by the time embedding
     exact_shapley_max_agents: int = 5  # ours: N! permutations at inference up to this N
     eval_coalitions: int = 32  # ours: fixed permutations at inference beyond it
     eval_seed: int = 12345  # ours
-    use_next_obs: bool = False  # ours (as in CASTConfig)
-    obs_norm_eps: float = 1e-4
     obs_vectors: tuple[tuple[int, int], ...] = ()  # ours: as CASTConfig.obs_vectors
-    obs_vector_eps: float = 1e-3
-    val_fraction: float = 0.0  # STAS keeps the last state (no held-out selection)
-    val_max_episodes: int | None = None  # as CASTConfig (unused while val_fraction is 0)
-    # As CASTConfig.align_agents: per-agent offsets summing to 0 (invisible to the loss)
-    # are set so that every agent's mean reward is equal, for comparable per-agent rewards.
-    align_agents: bool = True
-    # Ours: episodes of each fit that set those offsets. CASTConfig's 4096 would cost STAS's
-    # Shapley-averaged inference +10 % (N=3) / +13 % (N=15) of a 50-update fit, against +3 %.
-    stats_episodes: int = 1024
+    stats_episodes: int = 1024  # ours: sets the per-agent offsets; decision "align-agents"
 
     def __post_init__(self) -> None:
         for name in ("obs_dim", "n_actions", "n_agents", "embed_dim", "n_layers", "n_heads",
-                     "n_coalitions", "batch_size", "max_len", "eval_coalitions",
-                     "stats_episodes"):
+                     "n_coalitions", "max_len", "eval_coalitions", "stats_episodes"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"STASConfig.{name} must be a positive integer, got {value!r}")
         if self.embed_dim % self.n_heads:
             raise ValueError("STASConfig.embed_dim must be divisible by n_heads")
         self.obs_vectors = check_obs_vectors(self.obs_vectors, self.obs_dim, "STASConfig")
-        check_obs_vector_eps(self.obs_vector_eps, "STASConfig")
-        if self.sign not in (1, -1):
-            raise ValueError(f"STASConfig.sign must be +1 or -1, got {self.sign!r}")
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> "STASConfig":
-        check_keys(cls, values, "STASConfig key")
+        """Build from a plain dict; unknown or removed keys raise ``ValueError`` naming them."""
+        check_keys(cls, without_removed(values, REMOVED, "STASConfig"), "STASConfig key")
         return cls(**values)
+
+    @classmethod
+    def from_saved(cls, values: dict[str, Any]) -> "STASConfig":
+        """The config of a saved state, migrated as :meth:`CASTConfig.from_saved`."""
+        return cls.from_dict(without_removed(values, REMOVED, "STASConfig", saved=True))
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -145,10 +148,10 @@ class STASModel(DecomposerBase):
 
     def __init__(self, config: STASConfig) -> None:
         super().__init__(config)
-        feat = self.features.n_features * (2 if config.use_next_obs else 1)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed)
-            self.net = STASNetwork(config, feat).eval()  # fit() trains, then evaluates again
+            # fit() trains, then evaluates again
+            self.net = STASNetwork(config, self.features.n_features).eval()
         self.opt = torch.optim.Adam(self.net.parameters(), lr=config.lr,
                                     weight_decay=config.weight_decay)
         self.updates = 0
@@ -165,19 +168,21 @@ class STASModel(DecomposerBase):
                                  for _ in range(self.config.eval_coalitions)])
         return coalition_masks(perms)
 
-    def fit(self, batch: TrajectoryBatch, steps: int | None = None,
-            **ignored: Any) -> dict[str, float]:
-        """``steps`` Adam updates (default ``config.steps``) on minibatches of ``batch_size``."""
+    def fit(self, batch: TrajectoryBatch, *, trans_steps: int = STEPS, inv_steps: int = 0,
+            batch_size: int = BATCH_SIZE) -> dict[str, float]:
+        """``trans_steps`` Adam updates on minibatches of ``batch_size`` episodes (the
+        regression of Q, as CAST's Phi_trans); STAS has no inverse model, so ``inv_steps``
+        must be 0 (the connector passes 0 to a model whose ``trains_inv`` is False)."""
         self._check(batch)
         if batch.horizon > self.config.max_len:
             raise ValueError(f"obs: episodes of {batch.horizon} steps exceed STASConfig.max_len="
                              f"{self.config.max_len}")
-        steps = self.config.steps if steps is None else int(steps)
+        steps, _, batch_size = self._fit_budget(trans_steps, inv_steps, batch_size)
         self._update_statistics(batch)
         idx = np.arange(batch.n_episodes)
         self.net.train()
         loss = float("nan")
-        for inp in self._minibatches(batch, idx, steps):
+        for inp in self._minibatches(batch, idx, steps, batch_size):
             perms = torch.stack([torch.randperm(self.config.n_agents, generator=self.torch_gen)
                                  for _ in range(self.config.n_coalitions)])
             pred = (self.net(inp.x, inp.a, inp.m, coalition_masks(perms))
@@ -188,13 +193,12 @@ class STASModel(DecomposerBase):
             self.opt.step()
             self.updates += 1
             loss = float(loss_t.detach())
-        self.net.eval()
-        if self.config.align_agents:
-            sample = np.sort(self.rng.permutation(batch.n_episodes)[: self.config.stats_episodes])
-            raw = self._map(batch.select(sample),
-                            lambda inp: self.net(inp.x, inp.a, inp.m, self._eval_masks), chunk=128)
-            means = raw[batch.mask[sample]].mean(axis=0)
-            self.agent_shift = means.mean() - means
+        self.net.eval()  # per-agent offsets summing to 0 (decision "align-agents")
+        sample = np.sort(self.rng.permutation(batch.n_episodes)[: self.config.stats_episodes])
+        raw = self._map(batch.select(sample),
+                        lambda inp: self.net(inp.x, inp.a, inp.m, self._eval_masks), chunk=128)
+        means = raw[batch.mask[sample]].mean(axis=0)
+        self.agent_shift = means.mean() - means
         return {"loss_trans": loss}
 
     def individual_rewards(self, batch: TrajectoryBatch) -> np.ndarray:
@@ -215,8 +219,7 @@ class STASModel(DecomposerBase):
 
     def _load_state(self, state: dict[str, Any]) -> None:
         self._load_base_state(state, ("obs_dim", "n_actions", "n_agents", "embed_dim",
-                                      "n_layers", "n_heads", "max_len", "use_next_obs",
-                                      "obs_vectors"))
+                                      "n_layers", "n_heads", "max_len", "obs_vectors"))
         self.net.load_state_dict(state["net"])
         self.opt.load_state_dict(state["opt"])
         self.updates = state["updates"]

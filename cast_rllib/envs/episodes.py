@@ -37,7 +37,7 @@ def collect_env_episodes(n_episodes: int, seed: int = 0,
 
     ``policy(obs_dict) -> action_dict``; default: uniform random predators. The batch holds
     observations, actions, next observations (unless ``keep_next_obs`` is False: they double
-    the memory, and only ``CASTConfig.use_next_obs`` reads them) and Q from the env's
+    the memory, and no reward model reads them) and Q from the env's
     *rewards*; the ground truth comes from the infos, for evaluation only.
     """
     env = PredatorPreyEnv(**{**env_kwargs, "reward_mode": "episodic"})

@@ -33,8 +33,7 @@ def build_decomposer(trial: dict[str, Any], settings: dict[str, Any]):
                              "n_predators": trial["n_predators"], "variant": trial["variant"]})
     agent = env.possible_agents[0]
     options = RedistributionConfig.from_dict(
-        {**(settings.get("redistribution") or {}), "method": trial["method"]}
-    ).decomposer_options()
+        {**(settings.get("redistribution") or {}), "method": trial["method"]}).decomposer
     return LEARNED[trial["method"]](env.observation_space(agent).shape[0],
                                     int(env.action_space(agent).n), len(env.possible_agents),
                                     trial["seed"], options)
