@@ -147,8 +147,7 @@ def stas_vs_cast(train, test, truth, updates: int, batch_size: int = 128) -> tup
 
 def test_data(n: int, variant: str, prey: str):
     """(test, test truth): the 500 held-out episodes of every section (seed 1)."""
-    return collect_env_episodes(500, seed=1, n_predators=n, variant=variant, prey_policy=prey,
-                                keep_next_obs=False)
+    return collect_env_episodes(500, seed=1, n_predators=n, variant=variant, prey_policy=prey)
 
 
 def with_obs_vectors(options: dict, n: int, wanted: bool) -> dict:
@@ -162,7 +161,7 @@ def with_obs_vectors(options: dict, n: int, wanted: bool) -> dict:
 def env_data(episodes: int, n: int, variant: str, prey: str):
     """(train, test, test truth): uniform-random predators, ``prey`` prey, seeds 0 / 1."""
     train, _ = collect_env_episodes(episodes, seed=0, n_predators=n, variant=variant,
-                                    prey_policy=prey, keep_next_obs=False)
+                                    prey_policy=prey)
     return (train, *test_data(n, variant, prey))
 
 

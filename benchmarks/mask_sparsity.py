@@ -37,9 +37,9 @@ def data(n: int, variant: str, episodes: int, cache: Path):
     if path.exists():
         return pickle.loads(path.read_bytes())
     train, _ = collect_env_episodes(episodes, seed=0, n_predators=n, variant=variant,
-                                    prey_policy="random", keep_next_obs=False)
+                                    prey_policy="random")
     test = collect_env_episodes(500, seed=1, n_predators=n, variant=variant,
-                                prey_policy="random", keep_next_obs=False)
+                                prey_policy="random")
     path.write_bytes(pickle.dumps((train, *test)))
     return train, *test
 

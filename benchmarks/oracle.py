@@ -56,9 +56,9 @@ class FrozenDecomposer:
 def fit_offline(n: int, variant: str, episodes: int, trans: int, inv: int, seed: int,
                 batch_size: int) -> CASTModel:
     batch, _ = collect_env_episodes(episodes, seed=0, n_predators=n, variant=variant,
-                                    prey_policy="flee", keep_next_obs=False)
+                                    prey_policy="flee")
     test, truth = collect_env_episodes(1000, seed=TEST_SEED, n_predators=n, variant=variant,
-                                       prey_policy="flee", keep_next_obs=False)
+                                       prey_policy="flee")
     model = CASTModel(CASTConfig(obs_dim=batch.obs_dim, n_actions=5, n_agents=n, seed=seed))
     stages = [(trans, 0), (0, min(200, inv))] + [(0, 700)] * max(0, (inv - 200) // 700)
     for ts, iv in stages:

@@ -58,7 +58,7 @@ def _rollouts(spec: StreamSpec, indices: range, queue, parent: int) -> None:
     for k in indices:
         batch, _ = collect_env_episodes(spec.chunk, seed=STREAM_SEED + k,
                                         n_predators=spec.agents, variant=spec.variant,
-                                        prey_policy=spec.prey, keep_next_obs=False)
+                                        prey_policy=spec.prey)
         queue.put((k, batch))
 
 
@@ -91,6 +91,5 @@ def ivae_stage(model: CASTModel, spec: StreamSpec, episodes: int, select_every: 
     staged = CASTModel(config)
     staged.load_state_dict(model.state_dict())
     train, _ = collect_env_episodes(episodes, seed=INV_SEED, n_predators=spec.agents,
-                                    variant=spec.variant, prey_policy=spec.prey,
-                                    keep_next_obs=False)
+                                    variant=spec.variant, prey_policy=spec.prey)
     return staged, train

@@ -498,15 +498,15 @@ def test_metrics_on_known_values() -> None:
 
 
 def test_env_loader_matches_env_truth() -> None:
-    batch, truth = collect_env_episodes(6, seed=0, n_predators=3, variant="nonlinear")
+    batch, truth = collect_env_episodes(6, seed=0, n_predators=3, variant="nonlinear",
+                                        keep_next_obs=True)
     assert batch.obs.shape == (6, 25, 3, 16) and batch.next_obs.shape == (6, 25, 3, 16)
     np.testing.assert_allclose(batch.episode_return, truth.team.sum(axis=1), rtol=1e-5)
     np.testing.assert_array_equal(batch.obs[:, 1:], batch.next_obs[:, :-1])
     mask = predator_prey_truth_mask(PredatorPreyEnv(n_predators=3).spec)
     assert mask.shape == (3, 16) and mask[:, 12:14].all() and mask.sum() == 6
     np.testing.assert_array_equal(truth.causal_mask, mask)
-    lean, _ = collect_env_episodes(6, seed=0, n_predators=3, variant="nonlinear",
-                                   keep_next_obs=False)
+    lean, _ = collect_env_episodes(6, seed=0, n_predators=3, variant="nonlinear")
     assert lean.next_obs is None
     np.testing.assert_array_equal(lean.obs, batch.obs)
 

@@ -31,13 +31,13 @@ def predator_prey_truth_mask(spec: WorldSpec, obs_dim: int | None = None) -> np.
 
 def collect_env_episodes(n_episodes: int, seed: int = 0,
                          policy: Callable[[dict[str, np.ndarray]], dict[str, int]] | None = None,
-                         keep_next_obs: bool = True,
+                         keep_next_obs: bool = False,
                          **env_kwargs) -> tuple[TrajectoryBatch, GroundTruth]:
     """Roll out ``PredatorPreyEnv(**env_kwargs)`` (episodic reward) for ``n_episodes``.
 
     ``policy(obs_dict) -> action_dict``; default: uniform random predators. The batch holds
-    observations, actions, next observations (unless ``keep_next_obs`` is False: they double
-    the memory, and no reward model reads them) and Q from the env's
+    observations, actions, next observations only with ``keep_next_obs`` (they double the
+    memory, and no reward model reads them) and Q from the env's
     *rewards*; the ground truth comes from the infos, for evaluation only.
     """
     env = PredatorPreyEnv(**{**env_kwargs, "reward_mode": "episodic"})
