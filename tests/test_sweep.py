@@ -144,18 +144,28 @@ def _sweep_cmd(workdir: Path, *extra: str) -> list[str]:
 
 
 def test_sweep_survives_sigkill_and_resumes_without_duplicates(tmp_path) -> None:
+    """SIGKILL the sweep once its first trial has checkpointed, then ``--resume`` it.
+
+    Any ``checkpoint_*`` counts: ``checkpoint_000000`` alone lives under a second before
+    ``num_to_keep=2`` prunes it, so a 1 s poll could miss it. The first checkpoint comes
+    ~20 s before the sweep's end (three more trials start after it), the poll takes 0.2 s.
+    """
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(_sweep_cmd(tmp_path), cwd=tmp_path, env=env, start_new_session=True,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    log = tmp_path / "first_run.log"
+    with log.open("w") as out:
+        proc = subprocess.Popen(_sweep_cmd(tmp_path), cwd=tmp_path, env=env,
+                                start_new_session=True, stdout=out, stderr=subprocess.STDOUT)
     try:
         deadline = time.time() + 300
-        while not list((tmp_path / "cast_runs" / "resume").glob("*/checkpoint_000000")):
-            assert proc.poll() is None, "the sweep ended before its first checkpoint"
+        while not list((tmp_path / "cast_runs" / "resume").glob("*/checkpoint_*")):
+            assert proc.poll() is None, ("the sweep ended before its first checkpoint:\n"
+                                         + log.read_text()[-3000:])
             assert time.time() < deadline, "no checkpoint within 300 s"
-            time.sleep(1)
-        time.sleep(2)
+            time.sleep(0.2)
+        assert proc.poll() is None, "the sweep ended before it could be killed"
     finally:
-        os.killpg(proc.pid, signal.SIGKILL)
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
     done = subprocess.run(_sweep_cmd(tmp_path, "--resume"), cwd=tmp_path, env=env,
                           capture_output=True, text=True, timeout=900)
