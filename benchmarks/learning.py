@@ -1,4 +1,4 @@
-"""Learning benchmark: N=3 episodic Predator-Prey at 500k env steps per trial.
+"""Learning benchmark: episodic Predator-Prey (N=3 by default) at 500k env steps per trial.
 
 A sweep (MLflow store under ``--workdir``) of ``--methods`` x ``--variants`` x ``--seeds``,
 sign +1, 250 iterations of 2000 env steps, greedy evaluation on 30 episodes every 10
@@ -16,8 +16,10 @@ Trials run as Ray schedules them on the machine: a CAST trial takes both CPUs of
 machine (its fit worker holds one), so learned methods run one at a time.
 
     python benchmarks/learning.py [--methods cast gt episodic] [--variants nonlinear]
-        [--seeds 0 1 2] [--iterations 250] [--workdir /tmp/cast_learning] [--name NAME]
-        [--redistribution '{"ready_r2": 0.5}']
+        [--seeds 0 1 2] [--iterations 250] [--n-predators 3] [--workdir /tmp/cast_learning]
+        [--name NAME] [--redistribution '{"ready_r2": 0.5}']
+
+(the issue's N=6 row: ``--n-predators 6 --iterations 500``, 1M env steps).
 """
 
 from __future__ import annotations
@@ -66,7 +68,8 @@ def main() -> None:
     ap.add_argument("--methods", nargs="+", default=METHODS + ORACLES)
     ap.add_argument("--variants", nargs="+", default=["nonlinear", "linear"])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--iterations", type=int, default=250)
+    ap.add_argument("--iterations", type=int, default=250, help="of 2000 env steps each")
+    ap.add_argument("--n-predators", type=int, default=3, choices=[3, 6, 15])
     ap.add_argument("--workdir", default="/tmp/cast_learning")
     ap.add_argument("--name", default="learning_n3")
     ap.add_argument("--redistribution", default="{}", help="JSON RedistributionConfig overrides")
@@ -76,7 +79,7 @@ def main() -> None:
     if not args.table_only:
         sweep = parse_sweep({
             "name": args.name, "iterations": args.iterations, "checkpoint_every": 50,
-            "grid": {"method": args.methods, "n_predators": [3], "variant": args.variants,
+            "grid": {"method": args.methods, "n_predators": [args.n_predators], "variant": args.variants,
                      "seed": args.seeds, "sign": [1]},
             "ppo": {"evaluation_interval": 10, "evaluation_episodes": 30},
             "redistribution": json.loads(args.redistribution),
