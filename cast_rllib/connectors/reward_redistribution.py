@@ -73,8 +73,10 @@ class RedistributionConfig:
     # Iterations between fits (Algorithm 1's M; Table A3's value is lost). None: max(10, N),
     # so that a fit (its cost grows with N) fits in the window; decision "fit-budget".
     fit_every: int | None = None
-    trans_steps: int = 50  # Table A3: Phi_trans train_batches
-    inv_steps: int = 60  # Table A3: Phi_inv train_batches
+    # Phi_trans / Phi_inv updates per fit (Table A3: 50 / 60); ours 80 / 30, the same cost,
+    # more of it on the model of Q; decision "fit-budget".
+    trans_steps: int = 80
+    inv_steps: int = 30
     # Warm-up fit (ours; the paper's code base waits for a full buffer before PPO's first
     # update): the first fit's Phi_trans / Phi_inv updates (None: trans_steps / inv_steps), on
     # the warmup_episodes collected under the initial policy. Until it is swapped in, PPO
@@ -83,8 +85,8 @@ class RedistributionConfig:
     warmup_inv_steps: int | None = None
     seed: int = 0
     decomposer: dict[str, Any] = field(default_factory=dict)  # e.g. CASTConfig overrides
-    # Episodes per minibatch of each fit. Paper I.4: 512; ours 64, so that Table A3's 50 + 60
-    # updates fit in the fit_every window on the core that sampling leaves idle (decision
+    # Episodes per minibatch of each fit. Paper I.4: 512; ours 64, so that a fit's 110 updates
+    # fit in the fit_every window on the core that sampling leaves idle (decision
     # "fit-budget").
     fit_batch_size: int = 64
     checkpoint_buffer: bool = True  # put the buffer in checkpoints (exact resume)
