@@ -79,8 +79,8 @@ def main() -> None:
     if not args.table_only:
         sweep = parse_sweep({
             "name": args.name, "iterations": args.iterations, "checkpoint_every": 50,
-            "grid": {"method": args.methods, "n_predators": [args.n_predators], "variant": args.variants,
-                     "seed": args.seeds, "sign": [1]},
+            "grid": {"method": args.methods, "n_predators": [args.n_predators],
+                     "variant": args.variants, "seed": args.seeds, "sign": [1]},
             "ppo": {"evaluation_interval": 10, "evaluation_episodes": 30},
             "redistribution": json.loads(args.redistribution),
         }, source="benchmarks/learning.py")
