@@ -14,8 +14,8 @@ import pytest
 import cast_rllib.decomposition
 from cast_rllib.decomposition import (CASTConfig, CASTLinear, CASTModel, CATeam,
                                       RewardDecomposer, TrajectoryBatch)
-from cast_rllib.decomposition.metrics import (catch_attribution, causal_mask_auroc, return_r2,
-                                              spearman)
+from cast_rllib.decomposition.metrics import (catch_attribution, catch_credit, causal_mask_auroc,
+                                              return_r2, spearman)
 from cast_rllib.decomposition.synthetic import synthetic_batch
 from cast_rllib.envs import PredatorPreyEnv
 from cast_rllib.envs.episodes import collect_env_episodes, predator_prey_truth_mask
@@ -564,6 +564,29 @@ def test_catch_attribution_credits_the_catching_predator() -> None:
     mask = np.array([[True, False, True], [True, True, True]])  # step 1 of episode 0 padded
     assert catch_attribution(wrong, catches, mask) == 1.0
     assert np.isnan(catch_attribution(own, np.zeros_like(catches)))
+
+
+def test_catch_credit_measures_the_reward_on_catch_steps() -> None:
+    rng = np.random.default_rng(0)
+    distance = rng.uniform(0.0, 1.0, (100, 25, 3))
+    catches = (rng.uniform(size=distance.shape) < 0.03).astype(float)
+    truth = -0.1 * distance + 10.0 * catches  # Predator-Prey's individual reward
+    z, share = catch_credit(truth, catches)
+    assert z > 4.0 and share > 0.9  # the catch dominates each catching agent's episode
+    # unchanged by a positive affine map of the reward, per agent
+    scaled = truth * np.array([3.0, 0.5, 2.0]) + np.array([1.0, -4.0, 0.0])
+    np.testing.assert_allclose(catch_credit(scaled, catches), (z, share), rtol=1e-9)
+    blind_z, blind_share = catch_credit(-0.1 * distance, catches)  # no credit for the catch
+    assert abs(blind_z) < 0.2 and abs(blind_share) < 0.1
+    low_z, low_share = catch_credit(-truth, catches)  # the catch punished
+    assert low_z < -4.0 and low_share < -0.9
+    mask = np.ones(distance.shape[:2], dtype=bool)
+    mask[:, 20:] = False  # padded steps neither count as catches nor enter the statistics
+    padded = truth.copy()
+    padded[:, 20:] = 1e6
+    np.testing.assert_allclose(catch_credit(padded, catches, mask),
+                               catch_credit(truth[:, :20], catches[:, :20]), rtol=1e-9)
+    assert all(np.isnan(catch_credit(truth, np.zeros_like(catches))))
 
 
 def test_cast_l_and_ca_t_build_no_phi_inv() -> None:

@@ -36,7 +36,8 @@ def test_cast_trains_reports_metrics_and_restores_exactly(tmp_path) -> None:
         for key in FLAT_KEYS:
             assert key in result, key
             # no held-out split in fits of < 20 episodes; no catch in a tiny iteration maybe
-            if key not in ("decomposition/val_r2_trans", "decomposition/catch_attribution"):
+            if key not in ("decomposition/val_r2_trans", "decomposition/catch_attribution",
+                           "decomposition/catch_credit_z", "decomposition/catch_share"):
                 assert math.isfinite(result[key]), (key, result[key])
         # fit_every 1: background fits started at iterations 1, 2 (swapped in at 2, 3) and 3
         # (still pending when the checkpoint is taken)

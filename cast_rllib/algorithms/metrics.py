@@ -20,8 +20,10 @@ from ray.rllib.core import ALL_MODULES
 from cast_rllib.connectors.reward_redistribution import METRIC_PREFIX
 
 DECOMPOSITION_KEYS = ("loss_trans", "loss_elbo", "val_r2_trans", "spearman_individual",
-                      "spearman_transformed", "catch_attribution", "causal_mask_density",
-                      "fit_seconds", "fit_wait_seconds", "num_fits", "ready")
+                      "spearman_transformed", "catch_attribution", "catch_credit_z",
+                      "catch_share", "redistributed_return", "return_corr",
+                      "causal_mask_density", "fit_seconds", "fit_wait_seconds", "num_fits",
+                      "ready")
 # Per-iteration sums (RLlib's reduce="sum" restarts every iteration): exact means and stds.
 _COUNT, _RETURN, _RETURN_SQ, _CATCHES = ("cast/episodes", "cast/team_return_sum",
                                          "cast/team_return_sq_sum", "cast/catches_sum")

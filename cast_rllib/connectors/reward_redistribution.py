@@ -39,7 +39,8 @@ from cast_rllib.connectors.background_fit import FitWorker, fit_result
 from cast_rllib.connectors.buffer import TrajectoryBuffer
 from cast_rllib.connectors.episodes import EpisodeArrays, episodes_to_arrays, write_rewards
 from cast_rllib.connectors.methods import GROUND_TRUTH, LEARNED, MONOTONE_MAPPED, check_method
-from cast_rllib.decomposition.metrics import catch_attribution, spearman
+from cast_rllib.decomposition.metrics import (catch_attribution, catch_credit, pearson,
+                                              spearman)
 from cast_rllib.decomposition.rt_normalisation import RankGauss
 
 METRIC_PREFIX = "decomposition/"
@@ -319,6 +320,11 @@ class RewardRedistribution(ConnectorV2):
         catches = arrays.infos["catches"]
         if not np.isnan(catches[mask]).any():
             values["catch_attribution"] = catch_attribution(seen, catches, mask)
+            values["catch_credit_z"], values["catch_share"] = catch_credit(seen, catches, mask)
+        if new_rewards is not None:  # label-free: the redistributed episode sum against Q
+            totals = (new_rewards * mask[..., None]).sum(axis=(1, 2))
+            values["redistributed_return"] = float(totals.mean() / arrays.batch.n_agents)
+            values["return_corr"] = pearson(totals, arrays.batch.episode_return)
         values["ready"] = float(self.ready)
         if self.last_fit:
             values["loss_trans"] = self.last_fit.get("loss_trans", float("nan"))

@@ -6,9 +6,10 @@ import numpy as np
 from scipy.stats import rankdata
 
 
-def _pearson(x: np.ndarray, y: np.ndarray) -> float:
-    x = x - x.mean()
-    y = y - y.mean()
+def pearson(x: np.ndarray, y: np.ndarray) -> float:
+    """Pearson's correlation of two 1-D arrays (NaN if either is constant)."""
+    x = np.asarray(x, dtype=np.float64) - np.mean(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64) - np.mean(y, dtype=np.float64)
     denom = np.sqrt((x * x).sum() * (y * y).sum())
     return float((x * y).sum() / denom) if denom > 0 else float("nan")
 
@@ -36,7 +37,7 @@ def spearman(pred: np.ndarray, true: np.ndarray, mask: np.ndarray | None = None,
     p, t = _real(pred, mask), _real(true, mask)
     if p.size < 2:
         raise ValueError("spearman: fewer than two real steps")
-    return _pearson(rankdata(p), rankdata(t))
+    return pearson(rankdata(p), rankdata(t))
 
 
 def causal_mask_auroc(mask_scores: np.ndarray, true_mask: np.ndarray) -> float:
@@ -66,7 +67,7 @@ def return_r2(rewards: np.ndarray, episode_return: np.ndarray, mask: np.ndarray 
     total = r.reshape(r.shape[0], -1).sum(axis=1)
     q = np.asarray(episode_return, dtype=np.float64)
     if affine:
-        return _pearson(total, q) ** 2
+        return pearson(total, q) ** 2
     ss_tot = ((q - q.mean()) ** 2).sum()
     return float(1 - ((q - total) ** 2).sum() / ss_tot) if ss_tot > 0 else float("nan")
 
@@ -90,3 +91,41 @@ def catch_attribution(pred: np.ndarray, catches: np.ndarray,
     values, catching = pred[steps], catches[steps] > 0
     top = values == values.max(axis=-1, keepdims=True)
     return float((~(top & ~catching).any(axis=-1)).mean())
+
+
+def catch_credit(pred: np.ndarray, catches: np.ndarray,
+                 mask: np.ndarray | None = None) -> tuple[float, float]:
+    """How much of a reward ``pred [B, T, N]`` sits on the catches (evaluation only).
+
+    * ``z``: over the agent-steps at which the agent catches (``catches > 0``), the mean of
+      ``(pred - mu_n) / sigma_n``, with ``mu_n``, ``sigma_n`` agent n's mean and std of ``pred``
+      over the real steps: the catching predator's credit in units of its own reward's spread.
+    * ``share``: over the agent-episodes with at least one catch by the agent, the mean of
+      ``sum_catch (pred - m_n) / sum_t |pred - m_n|``, with ``m_n`` agent n's median (a
+      typical step): the share of the agent's episode reward, counted from a typical step,
+      that lands on its catch steps (in [-1, 1]).
+
+    Both are unchanged by a positive affine map of each agent's reward; the true individual
+    reward of Predator-Prey (+10 per catch beside a -0.1 distance term) scores a large ``z``
+    and a ``share`` near 1, a reward blind to catches ``z ~ 0`` and ``share ~`` the catch
+    steps' share of the episode. ``(NaN, NaN)`` without any catch (or a constant reward).
+    """
+    pred = np.asarray(pred, dtype=np.float64)
+    caught = np.asarray(catches) > 0
+    if pred.shape != caught.shape:
+        raise ValueError(f"catch_credit: pred shape {pred.shape} != catches shape {caught.shape}")
+    real = np.ones(pred.shape[:2], dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
+    caught &= real[..., None]
+    if not caught.any():
+        return float("nan"), float("nan")
+    values = pred[real]  # [M, N]
+    mu, sigma = values.mean(axis=0), values.std(axis=0)
+    if not (sigma > 0).all():
+        return float("nan"), float("nan")
+    z = float(((pred - mu) / sigma)[caught].mean())
+    dev = np.where(real[..., None], pred - np.median(values, axis=0), 0.0)  # [B, T, N]
+    on_catch = np.where(caught, dev, 0.0).sum(axis=1)  # [B, N]
+    spread = np.abs(dev).sum(axis=1)
+    episodes = caught.any(axis=1) & (spread > 0)
+    share = float((on_catch[episodes] / spread[episodes]).mean()) if episodes.any() else float("nan")
+    return z, share
