@@ -1,25 +1,34 @@
-"""Learning benchmark: episodic Predator-Prey (N=3 by default) at 500k env steps per trial.
+"""Learning benchmark: episodic Predator-Prey (N=3 by default), read at 500k / 1M / 2M env steps.
 
 A sweep (MLflow store under ``--workdir``) of ``--methods`` x ``--variants`` x ``--seeds``,
-sign +1, 250 iterations of 2000 env steps, greedy evaluation on 30 episodes every 10
-iterations, the project's defaults unless ``--redistribution`` overrides them; then per
-variant and method, mean +/- std over seeds of
+sign +1, ``--iterations`` of 2000 env steps (1000 = the paper's 2M), greedy evaluation on 30
+episodes every 10 iterations, the project's defaults unless ``--redistribution`` overrides
+them; then, at each horizon of ``--at`` that the runs reached, per variant and method, mean
++/- std over seeds of
 
-* the final evaluation return (mean of the last 5 evaluations),
-* the live Spearman of the redistributed against the true individual reward (mean of the last
-  50 iterations; ground truth for the metric only),
-* the catch attribution (on catch steps, how often a catching predator gets the team's
-  largest redistributed reward; mean of the last 50 iterations; chance ~1/3 at N=3),
-* the share of the episodic -> gt gap closed by the final return.
+* the final evaluation return (mean of the last 5 evaluations up to the horizon) and the mean
+  evaluation return over the run (the area under the learning curve), each with the share of
+  the episodic -> gt gap it closes (against the same table's episodic and gt rows),
+* the late fall: the best earlier 200k-step window's mean return minus the last window's,
+* the live Spearman of the redistributed against the true individual reward, the catch
+  attribution (how often a catching predator gets the team's largest redistributed reward;
+  chance ~1/3 at N=3), the catch credit (the catcher's reward as a z-score of its own, and the
+  share of its episode reward on catch steps): means of the last 50 iterations, ground truth
+  for the metrics only,
+* the wall time of a trial to the horizon.
 
 Trials run as Ray schedules them on the machine: a CAST trial takes both CPUs of a 2-CPU
 machine (its fit worker holds one), so learned methods run one at a time.
 
     python benchmarks/learning.py [--methods cast gt episodic] [--variants nonlinear]
-        [--seeds 0 1 2] [--iterations 250] [--n-predators 3] [--workdir /tmp/cast_learning]
-        [--name NAME] [--redistribution '{"ready_r2": 0.5}']
+        [--seeds 0 1 2] [--iterations 1000] [--n-predators 3] [--workdir /tmp/cast_learning]
+        [--name NAME] [--redistribution '{"trans_steps": 80}'] [--resume]
+        [--export FILE.json.gz]
+    python benchmarks/learning.py --results FILE.json.gz [...] [--figure F.png]
 
-(the issue's N=6 row: ``--n-predators 6 --iterations 500``, 1M env steps).
+(``--resume`` finishes an interrupted sweep of the same name; ``--export`` writes its runs'
+metric histories to a file to commit, under the benchmarks' results folder, from which ``--results`` rebuilds the tables and the
+learning-curve figure on any machine.)
 """
 
 from __future__ import annotations
@@ -31,36 +40,71 @@ from pathlib import Path
 
 import numpy as np
 
-from cast_rllib.report.data import RETURN, SPEARMAN, load_runs, select_runs
+from cast_rllib.report import summaries as S
+from cast_rllib.report.data import RunData, load_runs, select_runs
+from cast_rllib.report.figures import curves_figure
+from cast_rllib.report.results import export_results, load_results
 from cast_rllib.tune import parse_sweep, run_sweep
 
 METHODS = ["cast", "cast_l", "ca_t", "gt", "episodic"]
 # the oracle rows: PPO on rewards from the env's ground truth (ablations, never a reward model)
 ORACLES = ["gt_team", "gt_trans", "gt_rank"]
-ATTRIBUTION = "decomposition/catch_attribution"
+METRICS = {"live Spearman": "decomposition/spearman_individual",
+           "catch attribution": "decomposition/catch_attribution",
+           "catch credit z": "decomposition/catch_credit_z",
+           "catch share": "decomposition/catch_share"}
+HORIZONS = [500_000, 1_000_000, 2_000_000]
 
 
-def _fmt(values: list[float]) -> str:
+def _stats(values: list[float]) -> tuple[float, float]:
     values = [v for v in values if math.isfinite(v)]
-    return f"{np.mean(values):.2f} ± {np.std(values):.2f}" if values else "—"
+    return (float(np.mean(values)), float(np.std(values))) if values else (math.nan, math.nan)
 
 
-def tabulate(name: str, workdir: Path, methods: list[str], variants: list[str]) -> None:
-    runs = select_runs(load_runs(name, workdir=workdir, keys=(RETURN, SPEARMAN, ATTRIBUTION))).runs
-    print(f"\n{name}: seeds {sorted({r.seed for r in runs})}\n")
-    print("| variant | method | final eval return | live Spearman (last 50) "
-          "| catch attribution (last 50) | gap closed | runs |\n|---|---|---|---|---|---|---|")
-    for variant in variants:
-        finals = {m: [r.final(RETURN, last=5) for r in runs
-                      if r.method == m and r.variant == variant] for m in methods}
-        base, top = (np.mean(finals.get(k) or [np.nan]) for k in ("episodic", "gt"))
-        for method in methods:
-            sel = [r for r in runs if r.method == method and r.variant == variant]
-            gap = (np.mean(finals[method]) - base) / (top - base) if finals[method] else np.nan
-            print(f"| {variant} | {method} | {_fmt(finals[method])} | "
-                  f"{_fmt([r.final(SPEARMAN, last=50) for r in sel])} | "
-                  f"{_fmt([r.final(ATTRIBUTION, last=50) for r in sel])} | "
-                  f"{'' if not math.isfinite(gap) else f'{100 * gap:.0f} %'} | {len(sel)} |")
+def _fmt(values: list[float], digits: int = 2) -> str:
+    mean, std = _stats(values)
+    return "—" if not math.isfinite(mean) else f"{mean:.{digits}f} ± {std:.{digits}f}"
+
+
+def _pct(value: float) -> str:
+    return "" if not math.isfinite(value) else f"{100 * value:.0f} %"
+
+
+def tabulate(runs: list[RunData], methods: list[str], variants: list[str],
+             horizons: list[int]) -> None:
+    print(f"\nseeds {sorted({r.seed for r in runs})}")
+    for h in horizons:
+        at = [r for r in runs if S.reached(r, h)]
+        if not at:
+            continue
+        print(f"\n### at {h / 1e6:g}M env steps\n")
+        print("| variant | method | final return | gap closed | mean return | gap closed "
+              "| late fall | " + " | ".join(METRICS) + " | wall s | runs |")
+        print("|" + "---|" * (9 + len(METRICS)))
+        for variant in variants:
+            sel = {m: [r for r in at if r.method == m and r.variant == variant] for m in methods}
+            finals = {m: [S.final_return(r, h) for r in sel[m]] for m in methods}
+            means = {m: [S.mean_return(r, h) for r in sel[m]] for m in methods}
+            base = {k: _stats(v.get("episodic", []))[0] for k, v in (("f", finals),
+                                                                     ("m", means))}
+            top = {k: _stats(v.get("gt", []))[0] for k, v in (("f", finals), ("m", means))}
+            for method in methods:
+                if not sel[method]:
+                    continue
+                gap_f = S.gap_closed(_stats(finals[method])[0], base["f"], top["f"])
+                gap_m = S.gap_closed(_stats(means[method])[0], base["m"], top["m"])
+                falls = [S.late_fall(S.window_means(r, h)) for r in sel[method]]
+                cells = [_fmt([S.last_mean(r, key, h) for r in sel[method]])
+                         for key in METRICS.values()]
+                wall = _fmt([S.last_mean(r, "time_total_s", h, last=1) for r in sel[method]], 0)
+                print(f"| {variant} | {method} | {_fmt(finals[method])} | {_pct(gap_f)} | "
+                      f"{_fmt(means[method])} | {_pct(gap_m)} | {_fmt(falls, 1)} | "
+                      + " | ".join(cells) + f" | {wall} | {len(sel[method])} |")
+    print("\nper seed, final return at the last horizon reached:")
+    for r in sorted(runs, key=lambda r: (r.variant, r.method, r.seed)):
+        print(f"  {r.variant} {r.method} seed {r.seed}: {S.final_return(r):.2f} "
+              f"(mean {S.mean_return(r):.2f}; 200k windows "
+              + " ".join(f"{w:.1f}" for w in S.window_means(r)) + ")")
 
 
 def main() -> None:
@@ -68,24 +112,46 @@ def main() -> None:
     ap.add_argument("--methods", nargs="+", default=METHODS + ORACLES)
     ap.add_argument("--variants", nargs="+", default=["nonlinear", "linear"])
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    ap.add_argument("--iterations", type=int, default=250, help="of 2000 env steps each")
+    ap.add_argument("--iterations", type=int, default=1000, help="of 2000 env steps each")
     ap.add_argument("--n-predators", type=int, default=3, choices=[3, 6, 15])
     ap.add_argument("--workdir", default="/tmp/cast_learning")
     ap.add_argument("--name", default="learning_n3")
     ap.add_argument("--redistribution", default="{}", help="JSON RedistributionConfig overrides")
+    ap.add_argument("--resume", action="store_true", help="finish an interrupted sweep")
     ap.add_argument("--table-only", action="store_true", help="tabulate a finished sweep")
+    ap.add_argument("--export", help="write the sweep's runs to this .json.gz file")
+    ap.add_argument("--results", nargs="+", help="tabulate these exported files instead")
+    ap.add_argument("--also", nargs="+", default=[],
+                    help="other sweeps of the same store to tabulate beside (e.g. baselines)")
+    ap.add_argument("--at", type=int, nargs="+", default=HORIZONS, help="horizons, env steps")
+    ap.add_argument("--figure", help="draw the learning curves (mean ± std over seeds) here")
     args = ap.parse_args()
     workdir = Path(args.workdir)
-    if not args.table_only:
-        sweep = parse_sweep({
-            "name": args.name, "iterations": args.iterations, "checkpoint_every": 50,
-            "grid": {"method": args.methods, "n_predators": [args.n_predators],
-                     "variant": args.variants, "seed": args.seeds, "sign": [1]},
-            "ppo": {"evaluation_interval": 10, "evaluation_episodes": 30},
-            "redistribution": json.loads(args.redistribution),
-        }, source="benchmarks/learning.py")
-        run_sweep(sweep, storage_path=workdir / "cast_runs", workdir=workdir, verbose=0)
-    tabulate(args.name, workdir, args.methods, args.variants)
+    if args.results:
+        runs = load_results(*args.results)
+    else:
+        if not args.table_only:
+            sweep = parse_sweep({
+                "name": args.name, "iterations": args.iterations, "checkpoint_every": 50,
+                "grid": {"method": args.methods, "n_predators": [args.n_predators],
+                         "variant": args.variants, "seed": args.seeds, "sign": [1]},
+                "ppo": {"evaluation_interval": 10, "evaluation_episodes": 30},
+                "redistribution": json.loads(args.redistribution),
+            }, source="benchmarks/learning.py")
+            run_sweep(sweep, storage_path=workdir / "cast_runs", workdir=workdir, verbose=0,
+                      resume=args.resume)
+        runs = select_runs(load_runs(args.name, workdir=workdir, keys=None)).runs
+        if args.export:
+            print(f"wrote {export_results(runs, args.export, source=args.name)}")
+        for name in args.also:
+            runs += select_runs(load_runs(name, workdir=workdir, keys=None)).runs
+    present = {r.method for r in runs}
+    methods = [m for m in dict.fromkeys(METHODS + ORACLES + sorted(present)) if m in present]
+    runs = [r for r in runs if r.variant in args.variants]
+    tabulate(runs, methods, args.variants, args.at)
+    if args.figure:
+        curves_figure(runs, methods, Path(args.figure),
+                      "evaluation return, EMA over 10 points, mean ± std over seeds")
 
 
 if __name__ == "__main__":

@@ -51,8 +51,9 @@ def _history(client, run_id: str, key: str) -> tuple[np.ndarray, np.ndarray]:
 
 
 def load_runs(experiment: str, tracking_uri: str | None = None, workdir: str | Path = ".",
-              keys: tuple[str, ...] = (RETURN, SPEARMAN, STEPS)) -> list[RunData]:
-    """All trial runs of ``experiment`` (the report's own runs excluded)."""
+              keys: tuple[str, ...] | None = (RETURN, SPEARMAN, STEPS)) -> list[RunData]:
+    """All trial runs of ``experiment`` (the report's own runs excluded), with the
+    histories of ``keys`` (None: every metric each run logged)."""
     import mlflow
     from mlflow.tracking import MlflowClient
 
@@ -75,7 +76,7 @@ def load_runs(experiment: str, tracking_uri: str | None = None, workdir: str | P
                            start_time=int(run.info.start_time or 0))
         except (KeyError, ValueError):
             continue  # not a trial run of this platform
-        for key in keys:
+        for key in sorted(run.data.metrics) if keys is None else keys:
             data.history[key] = _history(client, data.run_id, key)
         data.causal_mask = _mask_artifact(client, data.run_id)
         runs.append(data)

@@ -1,0 +1,92 @@
+"""Summaries of a learning curve, read at a horizon of env steps.
+
+A run's evaluation return (``eval/episode_return_mean``, one point every evaluation interval)
+is summarised two ways, both up to a horizon ``h`` (env steps) so that 500k / 1M / 2M are read
+off the same run: the **final** return (mean of the last 5 evaluations at or before ``h``) and
+the **mean** return over the run (mean of every evaluation up to ``h``: the area under the
+learning curve divided by its length). "Gap closed" puts a method between the episodic
+baseline (0) and the ground truth (1).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from cast_rllib.report.data import RETURN, STEPS, RunData
+
+FINAL_EVALUATIONS = 5
+WINDOW_STEPS = 200_000  # the width of a window of the learning curve (the late-fall check)
+
+
+def env_steps_of(run: RunData, key: str) -> tuple[np.ndarray, np.ndarray]:
+    """``key``'s finite values and the env steps (cumulative, ``env_steps``) at which each was
+    logged; iterations without a recorded step count are dropped."""
+    iters, values = run.curve(key)
+    step_iters, steps = run.curve(STEPS)
+    step_of = dict(zip(step_iters.tolist(), steps.tolist()))
+    x = np.array([step_of.get(int(i), math.nan) for i in iters], dtype=np.float64)
+    keep = np.isfinite(values) & np.isfinite(x)
+    return x[keep], values[keep]
+
+
+def _upto(run: RunData, key: str, horizon: float | None) -> np.ndarray:
+    x, y = env_steps_of(run, key)
+    return y if horizon is None else y[x <= horizon]
+
+
+def reached(run: RunData, horizon: float) -> bool:
+    """Whether the run logged an iteration at or beyond ``horizon`` env steps."""
+    _, steps = run.curve(STEPS)
+    return bool(steps.size) and float(np.nanmax(steps)) >= horizon
+
+
+def final_return(run: RunData, horizon: float | None = None,
+                 last: int = FINAL_EVALUATIONS) -> float:
+    """Mean of the last ``last`` evaluation returns at or before ``horizon`` (NaN if none)."""
+    y = _upto(run, RETURN, horizon)
+    return float(y[-last:].mean()) if y.size else math.nan
+
+
+def mean_return(run: RunData, horizon: float | None = None) -> float:
+    """Mean of every evaluation return at or before ``horizon`` (NaN if none)."""
+    y = _upto(run, RETURN, horizon)
+    return float(y.mean()) if y.size else math.nan
+
+
+def last_mean(run: RunData, key: str, horizon: float | None = None, last: int = 50) -> float:
+    """Mean of the last ``last`` finite values of ``key`` at or before ``horizon``."""
+    y = _upto(run, key, horizon)
+    return float(y[-last:].mean()) if y.size else math.nan
+
+
+def window_means(run: RunData, horizon: float | None = None,
+                 width: int = WINDOW_STEPS) -> np.ndarray:
+    """Mean evaluation return in each window ``(k * width, (k + 1) * width]`` up to
+    ``horizon`` (NaN for a window without an evaluation)."""
+    x, y = env_steps_of(run, RETURN)
+    end = float(horizon if horizon is not None else (x.max() if x.size else 0.0))
+    count = int(math.ceil(end / width))
+    out = np.full(count, math.nan)
+    for k in range(count):
+        sel = (x > k * width) & (x <= min((k + 1) * width, end))
+        if sel.any():
+            out[k] = y[sel].mean()
+    return out
+
+
+def late_fall(windows: np.ndarray) -> float:
+    """How far the last window's mean return lies below the best earlier window's (>= 0 when
+    it falls; NaN with fewer than two windows)."""
+    if windows.size < 2 or not np.isfinite(windows[-1]) or not np.isfinite(windows[:-1]).any():
+        return math.nan
+    return float(np.nanmax(windows[:-1]) - windows[-1])
+
+
+def gap_closed(value: float, episodic: float, gt: float) -> float:
+    """``(value - episodic) / (gt - episodic)``: 0 at the episodic baseline, 1 at the ground
+    truth (NaN where gt does not lie above episodic)."""
+    if not all(math.isfinite(v) for v in (value, episodic, gt)) or gt <= episodic:
+        return math.nan
+    return (value - episodic) / (gt - episodic)

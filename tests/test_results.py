@@ -1,0 +1,82 @@
+"""Learning-curve summaries and the committed results files they are rebuilt from."""
+
+from __future__ import annotations
+
+import gzip
+import json
+import math
+
+import numpy as np
+import pytest
+
+from cast_rllib.report import summaries as S
+from cast_rllib.report.data import RETURN, SPEARMAN, STEPS, RunData
+from cast_rllib.report.results import export_results, load_results
+
+
+def _run(returns: list[float], method: str = "cast", seed: int = 0, every: int = 10,
+         steps_per_iteration: int = 2000) -> RunData:
+    """A run of ``every * len(returns)`` iterations, evaluated every ``every`` iterations."""
+    iterations = np.arange(1, every * len(returns) + 1)
+    run = RunData(run_id=f"{method}-{seed}", method=method, n_predators=3, variant="nonlinear",
+                  seed=seed, sign=1, status="FINISHED")
+    ret = np.full(iterations.size, math.nan)
+    ret[every - 1::every] = returns
+    run.history[RETURN] = (iterations, ret)
+    run.history[STEPS] = (iterations, iterations * float(steps_per_iteration))
+    run.history[SPEARMAN] = (iterations, iterations / iterations.size)
+    return run
+
+
+def test_final_and_mean_returns_are_read_at_a_horizon() -> None:
+    run = _run([10, 20, 30, 40, 50, 60, 70, 80, 90, 100])  # one evaluation per 20k steps
+    assert S.final_return(run) == 80.0  # the last 5: 60 .. 100
+    assert S.mean_return(run) == 55.0
+    assert S.final_return(run, horizon=100_000) == 30.0  # 10 .. 50
+    assert S.mean_return(run, horizon=60_000) == 20.0
+    assert S.reached(run, 200_000) and not S.reached(run, 200_001)
+    assert S.last_mean(run, SPEARMAN, horizon=20_000, last=2) == pytest.approx(0.095)
+    assert math.isnan(S.final_return(run, horizon=10_000))
+
+
+def test_windows_and_the_late_fall() -> None:
+    rising = _run([10, 20, 30, 40], every=25)  # evaluations at 50k, 100k, 150k, 200k
+    np.testing.assert_allclose(S.window_means(rising, width=100_000), [15.0, 35.0])
+    assert S.late_fall(S.window_means(rising, width=100_000)) == -20.0  # no fall
+    falling = _run([10, 50, 40, 20], every=25)
+    assert S.late_fall(S.window_means(falling, width=100_000)) == 0.0  # 30 against 30
+    assert S.late_fall(np.array([50.0, 80.0, 60.0])) == 20.0
+    assert math.isnan(S.late_fall(np.array([50.0])))
+
+
+def test_gap_closed() -> None:
+    assert S.gap_closed(100.0, 80.0, 120.0) == 0.5
+    assert S.gap_closed(70.0, 80.0, 120.0) == -0.25
+    assert math.isnan(S.gap_closed(70.0, 80.0, 80.0))
+    assert math.isnan(S.gap_closed(math.nan, 80.0, 120.0))
+
+
+def test_results_round_trip_keeps_evaluations_and_thins_the_rest(tmp_path) -> None:
+    runs = [_run([1.5, 2.25, 3.0], seed=s) for s in (0, 1)] + [_run([5.0, 6.0], "gt")]
+    path = export_results(runs, tmp_path / "r.json.gz", source="unit")
+    with gzip.open(path, "rt") as fh:
+        assert json.load(fh)["source"] == "unit"
+    back = load_results(path)
+    assert [(r.method, r.seed, r.variant, r.n_predators, r.sign, r.status) for r in back] == \
+        [(r.method, r.seed, r.variant, r.n_predators, r.sign, r.status) for r in runs]
+    for old, new in zip(runs, back):
+        assert S.final_return(new) == S.final_return(old)
+        assert S.mean_return(new) == S.mean_return(old)
+        steps, values = new.curve(SPEARMAN)
+        assert steps.tolist() == list(range(10, 10 * (steps.size + 1), 10))  # every 10th
+        np.testing.assert_allclose(values, old.curve(SPEARMAN)[1][steps - 1], rtol=1e-6)
+    two = load_results(path, path)
+    assert len(two) == 2 * len(runs)
+
+
+def test_results_of_another_format_are_refused(tmp_path) -> None:
+    path = tmp_path / "old.json.gz"
+    with gzip.open(path, "wt") as fh:
+        json.dump({"format": 99, "runs": []}, fh)
+    with pytest.raises(ValueError, match="format 99"):
+        load_results(path)
