@@ -47,7 +47,7 @@ from ray.rllib.env.multi_agent_env import MultiAgentEnv
 from ray.tune.registry import register_env
 
 from cast_rllib.algorithms import cast_ppo_config
-from cast_rllib.connectors.reward_redistribution import default_fit_every
+from cast_rllib.connectors.config import default_fit_every
 from cast_rllib.envs import preset_for
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 import uuid
@@ -11,6 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
+from cast_rllib.algorithms.metrics import causal_mask, flat_result
 from cast_rllib.algorithms.registry import experiment_methods
 from cast_rllib.tune.schema import AXES, SECTIONS, describe_differences
 
@@ -91,27 +91,6 @@ class TrainArgs:
         """The flags and sections that define what a run trains (a resume must not change
         them)."""
         return {**{k: getattr(self, k) for k in RUN_IDENTITY}, **self.sections()}
-
-
-def flat_result(result: dict[str, Any]) -> dict[str, Any]:
-    """The flat metric keys plus iteration counters (JSON-safe: NaN -> null)."""
-    out: dict[str, Any] = {"iteration": result.get("training_iteration"),
-                           "env_steps": result.get("num_env_steps_sampled_lifetime")}
-    for key, value in result.items():
-        if isinstance(key, str) and key.split("/", 1)[0] in ("eval", "train", "decomposition",
-                                                             "perf"):
-            out[key] = None if isinstance(value, float) and math.isnan(value) else value
-    return out
-
-
-def causal_mask(algo, iteration: int) -> dict[str, Any] | None:
-    """The learned decomposer's causal mask (soft and hard) at ``iteration``, or None."""
-    connector = getattr(algo.learner_group._learner, "reward_redistribution", None)
-    decomposer = getattr(connector, "decomposer", None)
-    if not getattr(decomposer, "learns_causal_mask", False):
-        return None
-    return {"soft": decomposer.causal_mask(hard=False).tolist(),
-            "hard": decomposer.causal_mask(hard=True).tolist(), "iteration": iteration}
 
 
 def train(args: TrainArgs, stdout: TextIO | None = None, stderr: TextIO | None = None) -> dict:

@@ -14,7 +14,7 @@ import pytest
 
 from cast_rllib.connectors import RewardRedistribution, register_method
 from cast_rllib.connectors.episodes import IncompleteEpisodeError, episodes_to_arrays
-from cast_rllib.connectors.reward_redistribution import default_fit_every
+from cast_rllib.connectors.config import default_fit_every
 from cast_rllib.decomposition import TrajectoryBatch
 from rllib_helpers import blocks, run_learner_pipeline, tiny_config
 

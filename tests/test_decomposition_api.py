@@ -18,7 +18,8 @@ from cast_rllib.decomposition.metrics import (catch_attribution, catch_credit, c
                                               return_r2, spearman)
 from cast_rllib.decomposition.synthetic import synthetic_batch
 from cast_rllib.envs import PredatorPreyEnv
-from cast_rllib.envs.episodes import collect_env_episodes, predator_prey_truth_mask
+from cast_rllib.envs.episodes import collect_env_episodes
+from cast_rllib.envs.physics import predator_prey_truth_mask
 
 
 def _small(seed: int = 0, **kw):

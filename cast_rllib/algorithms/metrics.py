@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 from ray.rllib.callbacks.callbacks import RLlibCallback
 from ray.rllib.core import ALL_MODULES
@@ -88,3 +89,24 @@ def flat_metrics(result: dict) -> dict[str, float]:
     seconds = result.get("time_this_iter_s", math.nan)
     out["perf/env_steps_per_second"] = float(steps) / seconds if seconds else math.nan
     return out
+
+
+def flat_result(result: dict[str, Any]) -> dict[str, Any]:
+    """The flat metric keys plus iteration counters (JSON-safe: NaN -> null)."""
+    out: dict[str, Any] = {"iteration": result.get("training_iteration"),
+                           "env_steps": result.get("num_env_steps_sampled_lifetime")}
+    for key, value in result.items():
+        if isinstance(key, str) and key.split("/", 1)[0] in ("eval", "train", "decomposition",
+                                                             "perf"):
+            out[key] = None if isinstance(value, float) and math.isnan(value) else value
+    return out
+
+
+def causal_mask(algo, iteration: int) -> dict[str, Any] | None:
+    """The learned decomposer's causal mask (soft and hard) at ``iteration``, or None."""
+    connector = getattr(algo.learner_group._learner, "reward_redistribution", None)
+    decomposer = getattr(connector, "decomposer", None)
+    if not getattr(decomposer, "learns_causal_mask", False):
+        return None
+    return {"soft": decomposer.causal_mask(hard=False).tolist(),
+            "hard": decomposer.causal_mask(hard=True).tolist(), "iteration": iteration}

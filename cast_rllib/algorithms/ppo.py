@@ -21,7 +21,7 @@ from cast_rllib.algorithms.harness import (SHARED_MODULE, HarnessSettings, apply
                                           apply_overrides, resolve_env)
 from cast_rllib.configuration import check_keys
 from cast_rllib.connectors import CASTPPOTorchLearner, RedistributionConfig
-from cast_rllib.connectors.background_fit import fit_worker_bundle
+from cast_rllib.connectors.config import fit_worker_bundle
 from cast_rllib.connectors.learner import STATE_KEY
 from cast_rllib.connectors.methods import check_method
 from cast_rllib.ray_session import ensure_ray

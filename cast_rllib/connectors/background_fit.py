@@ -4,7 +4,7 @@ A thread is not enough: the sampler (env stepping, RLlib connectors) and a fit's
 torch ops both need the GIL, so a fit thread only progresses in the gaps of the sampler and the
 two end up serialised (measured: ``benchmarks/training_throughput.py``). A :class:`FitWorker`
 actor runs the fits instead, on a CPU that Ray schedules and accounts for (a Tune trial
-reserves it as a bundle of its placement group, see ``fit_worker_bundle``). Ray runs it
+reserves it as a bundle of its placement group, see ``connectors.config.fit_worker_bundle``). Ray runs it
 without re-importing the user's ``__main__``, so a plain script without an ``if __name__ ==
 "__main__":`` guard, a notebook and a Tune trial all work alike, and Ray ends it with its
 owner (a trial killed hard leaves no orphan).
@@ -119,16 +119,3 @@ def fit_result(ref) -> tuple[Any, dict[str, float], float]:
 
     model, info, seconds = ray.get(ref)
     return copy.deepcopy(model), info, seconds
-
-
-def fit_worker_bundle(method: str, redistribution: dict[str, Any] | None
-                      ) -> dict[str, float] | None:
-    """The placement-group bundle that a run of ``method`` with these redistribution options
-    needs for its fit worker (``None``: it starts none)."""
-    from cast_rllib.connectors.methods import LEARNED
-    from cast_rllib.connectors.reward_redistribution import RedistributionConfig
-
-    if method not in LEARNED:
-        return None
-    cfg = RedistributionConfig.from_dict({**(redistribution or {}), "method": method})
-    return {"CPU": float(cfg.async_fit_cpus)} if cfg.async_fit else None

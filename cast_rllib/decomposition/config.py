@@ -16,9 +16,8 @@ from typing import Any
 from cast_rllib.configuration import ANY, check_field_types, check_keys, without_removed
 from cast_rllib.decomposition.base import OBS_NORM_EPS
 from cast_rllib.decomposition.features import OBS_VECTOR_EPS, check_obs_vectors
-from cast_rllib.decomposition.ivae import MAX_LOGVAR, MIN_LOGVAR
 from cast_rllib.decomposition.networks import (DECODER_LOGVAR_INIT, LEAKY_RELU_SLOPE,
-                                               MASK_INIT_LOGIT)
+                                               MASK_INIT_LOGIT, MAX_LOGVAR, MIN_LOGVAR)
 from cast_rllib.decomposition.rt_normalisation import RT_KNOTS
 
 HIDDEN_FIELDS = ("trans_hidden", "prior_hidden", "encoder_hidden", "decoder_hidden")
@@ -57,8 +56,8 @@ REMOVED: dict[str, tuple[Any, str]] = {
     "leaky_relu_slope": (LEAKY_RELU_SLOPE, "networks.LEAKY_RELU_SLOPE"),
     "mask_init_logit": (MASK_INIT_LOGIT, "networks.MASK_INIT_LOGIT"),
     "decoder_logvar_init": (DECODER_LOGVAR_INIT, "networks.DECODER_LOGVAR_INIT"),
-    "min_logvar": (MIN_LOGVAR, "ivae.MIN_LOGVAR"),
-    "max_logvar": (MAX_LOGVAR, "ivae.MAX_LOGVAR"),
+    "min_logvar": (MIN_LOGVAR, "networks.MIN_LOGVAR"),
+    "max_logvar": (MAX_LOGVAR, "networks.MAX_LOGVAR"),
     "rt_knots": (RT_KNOTS, "rt_normalisation.RT_KNOTS"),
 }
 

@@ -17,14 +17,14 @@ import numpy as np
 import torch
 
 from cast_rllib.decomposition.base import INFERENCE_CHUNK, Inputs
-from cast_rllib.decomposition.networks import InvNetworks, gaussian_kl, gaussian_nll
+from cast_rllib.decomposition.networks import (MAX_LOGVAR, MIN_LOGVAR, InvNetworks, gaussian_kl,
+                                               gaussian_nll)
 from cast_rllib.decomposition.rt_normalisation import RankGauss
 
 if TYPE_CHECKING:
     from cast_rllib.decomposition.config import CASTConfig
 
 LATENT_NETWORKS = ("phi_enc", "phi_f")  # the networks that give a mean of the latent r_t^n
-MIN_LOGVAR, MAX_LOGVAR = -7.0, 5.0  # ours: clamp of every Gaussian log-variance (stability)
 
 
 class PhiInv:

@@ -11,6 +11,7 @@ from torch import nn
 LEAKY_RELU_SLOPE = 0.01  # ours: torch's default slope (Table A2 names LeakyReLU, no slope)
 MASK_INIT_LOGIT = 2.0  # ours: phi_cau starts at sigmoid(2) = 0.88, every edge on
 DECODER_LOGVAR_INIT = -2.0  # ours: the start of p(r_tilde | r)'s learned log-variance
+MIN_LOGVAR, MAX_LOGVAR = -7.0, 5.0  # ours: clamp of every Gaussian log-variance (stability)
 
 
 def mlp(in_dim: int, hidden: tuple[int, ...], out_dim: int) -> nn.Sequential:

@@ -8,11 +8,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from cast_rllib.envs.config import PRESETS, PredatorPreyConfig, preset_for
+from cast_rllib.envs.config import ENV_NAME, PRESETS, PredatorPreyConfig, preset_for
 from cast_rllib.envs.mixtures import linear_mixing, mixing_matrix, nonlinear_mixture, transform_a41
 from cast_rllib.envs.predator_prey import STATE_KEYS, PredatorPreyEnv
-
-ENV_NAME = "cast_predator_prey"
 
 __all__ = [
     "ENV_NAME", "PRESETS", "STATE_KEYS", "PredatorPreyConfig", "PredatorPreyEnv",

@@ -25,6 +25,7 @@ import numpy as np
 
 from cast_rllib.configuration import check_keys
 
+ENV_NAME = "cast_predator_prey"  # the env's name in RLlib's / Tune's registry
 VARIANTS = ("linear", "nonlinear")
 REWARD_MODES = ("episodic", "team", "individual", "transformed")
 PREY_POLICIES = ("flee", "random", "still")

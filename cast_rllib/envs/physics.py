@@ -244,3 +244,15 @@ class World:
         computes it."""
         n = self.spec.n_predators
         return self.dist[..., :n, n:]
+
+
+def predator_prey_truth_mask(spec: WorldSpec, obs_dim: int | None = None) -> np.ndarray:
+    """``[n_predators, obs_dim]``: the reward-relevant predator observation dims, the prey's
+    relative positions (Fig. 4). ``obs_dim`` (default: the spec's layout) may add trailing
+    features (time, agent index), which are not relevant."""
+    relevant = [label.startswith("prey") and label.split()[1] in ("x", "y")
+                for label in spec.predator_obs_labels()]
+    extra = (spec.predator_obs_dim if obs_dim is None else obs_dim) - len(relevant)
+    if extra < 0:
+        raise ValueError(f"obs_dim {obs_dim} is smaller than the layout's {len(relevant)} dims")
+    return np.tile(np.array(relevant + [False] * extra), (spec.n_predators, 1))

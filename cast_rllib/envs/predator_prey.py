@@ -30,7 +30,7 @@ from pettingzoo import ParallelEnv
 
 from cast_rllib.envs.config import PredatorPreyConfig
 from cast_rllib.envs.mixtures import mixing_matrix, transform_a41
-from cast_rllib.envs.physics import N_ACTIONS, World, WorldSpec
+from cast_rllib.envs.physics import N_ACTIONS, World, WorldSpec, predator_prey_truth_mask
 from cast_rllib.envs.prey import make_prey_policy
 
 
@@ -168,8 +168,6 @@ class PredatorPreyEnv(ParallelEnv):
         """``bool [n_predators, obs_dim]``: the dims a predator's individual reward is computed
         from, the prey's relative positions (a catch is a collision; Fig. 4's true
         structure). For evaluation only: no reward model may read it."""
-        from cast_rllib.envs.episodes import predator_prey_truth_mask  # (it imports this module)
-
         return predator_prey_truth_mask(self.spec, len(self.observation_names()))
 
     # ----------------------------------------------------------------- state

@@ -23,9 +23,9 @@ import numpy as np
 from ray.rllib.env.multi_agent_env import MultiAgentEnv
 from ray.tune.registry import register_env
 
+from cast_rllib.envs.config import ENV_NAME
 from cast_rllib.envs.predator_prey import PredatorPreyEnv
 
-from cast_rllib.envs import ENV_NAME
 _instance_counter = itertools.count()
 
 

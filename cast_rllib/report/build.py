@@ -41,7 +41,7 @@ def build_report(experiment: str, out_dir: str | Path, tracking_uri: str | None 
                  workdir: str | Path = ".", log_to_mlflow: bool = True,
                  ui_base: str = DEFAULT_UI_BASE) -> dict[str, object]:
     from cast_rllib.envs import PredatorPreyEnv
-    from cast_rllib.envs.episodes import predator_prey_truth_mask
+    from cast_rllib.envs.physics import predator_prey_truth_mask
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -112,7 +112,7 @@ def _local_cpus() -> float:
 def _check_resources(sweep: SweepConfig, cpus: float) -> None:
     """Refuse a sweep whose trials can never be scheduled (they would stay PENDING forever):
     every trial needs ``cpus_per_trial`` plus, for a learned method, its fit worker's CPU."""
-    from cast_rllib.connectors.background_fit import fit_worker_bundle
+    from cast_rllib.connectors.config import fit_worker_bundle
 
     for trial in sweep.trials():
         fit = fit_worker_bundle(trial["method"], sweep.redistribution)

@@ -16,9 +16,9 @@ import ray
 from ray import tune
 from ray.tune.execution.placement_groups import PlacementGroupFactory
 
+from cast_rllib.algorithms.metrics import causal_mask, flat_result
 from cast_rllib.algorithms.registry import build_config
-from cast_rllib.connectors.background_fit import fit_worker_bundle
-from cast_rllib.training import causal_mask, flat_result
+from cast_rllib.connectors.config import fit_worker_bundle
 
 
 def build_trial_config(config: dict[str, Any]):

@@ -1,0 +1,126 @@
+"""``RedistributionConfig``: the options of the reward-redistribution connector, and what a
+run of them needs from Ray (``fit_worker_bundle``).
+
+It owns the fit budget (decision "fit-budget"): ``trans_steps``, ``inv_steps`` and
+``fit_batch_size`` go to every fit; the decomposer's own config holds none of it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+from cast_rllib.configuration import check_field_types, check_keys
+from cast_rllib.connectors.methods import LEARNED, check_method
+
+# decomposer options that are this config's (the fit budget, the sign) -> its key
+OWNED_KEYS = {"batch_size": "fit_batch_size", "trans_steps": "trans_steps",
+              "inv_steps": "inv_steps", "steps": "trans_steps", "sign": "sign"}
+
+
+DEFAULT_FIT_EVERY = 10  # iterations between fits up to N = 10 agents (decision "fit-budget")
+
+
+def default_fit_every(n_agents: int) -> int:
+    """The default cadence: ``max(10, N)`` iterations. A fit's cost grows with the agents per
+    episode a little faster than a PPO iteration's, so at N=15 a fit outlasts 10 iterations
+    and the learner would wait for it at every swap (decision "fit-budget")."""
+    return max(DEFAULT_FIT_EVERY, int(n_agents))
+
+
+@dataclass
+class RedistributionConfig:
+    """Options of :class:`RewardRedistribution` (paper values marked; the rest is ours). It
+    owns the fit budget: ``trans_steps``, ``inv_steps`` (the warm-up fit's own) and
+    ``fit_batch_size`` go to every fit, the decomposer's config holds none (decision
+    "fit-budget")."""
+
+    method: str = "cast"
+    sign: int = 1  # policy-side sign of learned rewards (paper 2.4: try both)
+    # Paper: up to 2e6 trajectories. Ours: 10k episodes (~100 MB at N=3, 1.9 GB at N=15).
+    buffer_size: int = 10_000
+    warmup_episodes: int = 160  # paper I.4: 4e3 warm-up time steps = 160 episodes of 25
+    # Iterations between fits (Algorithm 1's M; Table A3's value is lost). None: max(10, N),
+    # so that a fit (its cost grows with N) fits in the window; decision "fit-budget".
+    fit_every: int | None = None
+    # Phi_trans / Phi_inv updates per fit (Table A3: 50 / 60); ours 80 / 30, the same cost,
+    # more of it on the model of Q; decision "fit-budget".
+    trans_steps: int = 80
+    inv_steps: int = 30
+    # Warm-up fit (ours; the paper's code base waits for a full buffer before PPO's first
+    # update): the first fit's Phi_trans / Phi_inv updates (None: trans_steps / inv_steps), on
+    # the warmup_episodes collected under the initial policy. Until it is swapped in, PPO
+    # learns from the env's episodic reward.
+    warmup_trans_steps: int | None = None
+    warmup_inv_steps: int | None = None
+    seed: int = 0
+    decomposer: dict[str, Any] = field(default_factory=dict)  # e.g. CASTConfig overrides
+    # Episodes per minibatch of each fit. Paper I.4: 512; ours 64, so that a fit's 110 updates
+    # fit in the fit_every window on the core that sampling leaves idle (decision
+    # "fit-budget").
+    fit_batch_size: int = 64
+    checkpoint_buffer: bool = True  # put the buffer in checkpoints (exact resume)
+    # Background fits (decision "background-fit"): the fit started at iteration k runs in a
+    # FitWorker Ray actor on a copy of the buffer as of iteration k -- on the core that
+    # sampling leaves idle -- and is swapped in at iteration k + fit_every (waiting for it if
+    # it has not finished), when the next one starts. The swap points are fixed in
+    # iterations, so runs stay reproducible and checkpoints resume exactly. False: every fit
+    # runs in the learner, blocking it.
+    async_fit: bool = True
+    async_fit_threads: int = 1  # torch intra-op threads of the fit worker
+    async_fit_cpus: float = 1.0  # CPUs Ray reserves for the fit worker
+    # Readiness (decision "readiness"): PPO keeps the env's episodic reward until a fitted
+    # model's held-out R^2 of Q (``val_r2_trans``, label-free) reaches this; from then on the
+    # redistributed reward. None: redistribute from the first fit on. A fit without a
+    # held-out split (< 20 episodes) scores NaN (not ready); a decomposer that reports no
+    # score (STAS) is not gated.
+    ready_r2: float | None = None
+
+    def __post_init__(self) -> None:
+        check_field_types(self, "reward-redistribution key")
+        if not isinstance(self.decomposer, dict):
+            raise ValueError(f"reward-redistribution key 'decomposer' must be a mapping of "
+                             f"decomposer options, got {self.decomposer!r}")
+        owned = sorted(set(self.decomposer) & set(OWNED_KEYS))
+        if owned:
+            raise ValueError("; ".join(
+                f"reward-redistribution key 'decomposer' sets {key!r}, which this config owns: "
+                f"set the reward-redistribution key {OWNED_KEYS[key]!r} instead" for key in owned))
+        check_method(self.method)
+        if self.sign not in (1, -1):
+            raise ValueError(f"sign must be +1 or -1, got {self.sign!r}")
+        if int(self.fit_batch_size) < 1:
+            raise ValueError(f"fit_batch_size must be >= 1, got {self.fit_batch_size!r}")
+        if not self.async_fit_cpus > 0:
+            raise ValueError(f"async_fit_cpus must be > 0, got {self.async_fit_cpus!r}")
+        if self.ready_r2 is not None and not -1.0 < float(self.ready_r2) <= 1.0:
+            raise ValueError(f"ready_r2 must be None or in (-1, 1], got {self.ready_r2!r}")
+        for name in ("buffer_size", "fit_every", "async_fit_threads"):
+            if getattr(self, name) is not None and int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        for name in ("warmup_trans_steps", "warmup_inv_steps"):
+            if getattr(self, name) is not None and int(getattr(self, name)) < 0:
+                raise ValueError(f"{name} must be None or >= 0, got {getattr(self, name)!r}")
+        for name in ("warmup_episodes", "trans_steps", "inv_steps"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any] | None) -> "RedistributionConfig":
+        values = dict(values or {})
+        check_keys(cls, values, "reward-redistribution key")
+        return cls(**values)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def fit_worker_bundle(method: str, redistribution: dict[str, Any] | None
+                      ) -> dict[str, float] | None:
+    """The placement-group bundle that a run of ``method`` with these redistribution options
+    needs for its background fit worker (``None``: it starts none)."""
+    if method not in LEARNED:
+        return None
+    cfg = RedistributionConfig.from_dict({**(redistribution or {}), "method": method})
+    return {"CPU": float(cfg.async_fit_cpus)} if cfg.async_fit else None
