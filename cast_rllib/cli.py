@@ -78,7 +78,7 @@ def _train(args: argparse.Namespace) -> int:
 def _sweep(args: argparse.Namespace) -> int:
     from cast_rllib.tune import load_sweep, run_sweep
 
-    sweep = load_sweep(args.config, _json_object(args.override, "--override"))
+    sweep = load_sweep(args.config, _json_object(args.override, "--override"), args.set or ())
     summary = run_sweep(sweep, storage_path=args.storage, mlflow_uri=args.mlflow_uri,
                         address=args.address, resume=args.resume)
     print(json.dumps(summary))
@@ -91,7 +91,7 @@ def _submit(args: argparse.Namespace) -> int:
     result = submit_sweep(SubmitArgs(
         config=args.config, address=args.address, mlflow_uri=args.mlflow_uri,
         storage=args.storage, override=_json_object(args.override, "--override"),
-        resume=args.resume, wait=not args.no_wait))
+        sets=tuple(args.set or ()), resume=args.resume, wait=not args.no_wait))
     print(json.dumps(result))
     return 0 if result["status"] in ("SUCCEEDED", "PENDING", "RUNNING") else 1
 
@@ -163,8 +163,13 @@ def _add_sweep_source(parser: argparse.ArgumentParser) -> None:
     """The sweep YAML, its overrides and resume flag (``sweep`` and ``submit``)."""
     parser.add_argument("config", help="sweep YAML, e.g. tune_configs/smoke.yaml")
     parser.add_argument("--resume", action="store_true", help="finish an interrupted sweep")
+    parser.add_argument("--set", action="append", default=None, metavar="KEY.PATH=VALUE",
+                        help="override one key of the YAML, repeatable, VALUE as JSON or YAML "
+                        "(e.g. --set iterations=50 --set grid.seed=[0,1] --set "
+                        "redistribution.fit_every=5); the same language as train's --set")
     parser.add_argument("--override", default=None,
-                        help="JSON object merged over the YAML's top level")
+                        help="the JSON form: an object merged over the YAML's top level "
+                        "(before any --set)")
 
 
 def _add_sweep(sub) -> None:

@@ -198,12 +198,13 @@ def test_same_seed_same_run() -> None:
 
 
 def test_set_values_are_json_else_yaml_and_nest() -> None:
-    from cast_rllib.tune.train_config import apply_sets
+    from cast_rllib.tune.overrides import apply_sets
+    from cast_rllib.tune.schema import SECTIONS
 
     data = apply_sets({"ppo": {"lr": 1e-4, "hidden": [64, 64]}},
                       ["ppo.lr=3e-4", "ppo.hidden=[128,128]", "env_config.prey_policy=random",
                        "redistribution.ready_r2=null", "redistribution.decomposer.batch_size=16",
-                       "ppo.batched_sampling=false"])
+                       "ppo.batched_sampling=false"], SECTIONS, sections_only=True)
     assert data == {"ppo": {"lr": 3e-4, "hidden": [128, 128], "batched_sampling": False},
                     "env_config": {"prey_policy": "random"},
                     "redistribution": {"ready_r2": None, "decomposer": {"batch_size": 16}}}

@@ -1,5 +1,6 @@
-"""Docs checked against the code: cited paths exist, README's metric keys are what a training
-iteration emits, README's CLI synopsis is the parser's."""
+"""Docs checked against the code: the paths and decisions that README.md, every page of docs/
+and every module cite exist, docs/tracking.md's metric keys are what a training iteration
+emits, docs/cli.md's CLI synopsis is the parser's."""
 
 from __future__ import annotations
 
@@ -15,6 +16,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
+PAGES = sorted((ROOT / "docs").glob("*.md"))  # the reference pages the README links
+TRACKING = ROOT / "docs" / "tracking.md"
+CLI_PAGE = ROOT / "docs" / "cli.md"
 SOURCE_DIRS = ("cast_rllib", "benchmarks", "tests")
 # A path with a folder and a file ending, e.g. docs/decisions.md or ../shared/notes/x.md.
 PATH = re.compile(r"(?<![\w./\\-])((?:\.\./)*(?:[\w.-]+/)+[\w.-]*\w\.(?:md|py|yaml|yml|sh|toml|"
@@ -49,10 +53,18 @@ def _exists(cited: str, where: Path) -> bool:
 
 
 def _documented_files() -> list[Path]:
-    """README and every module of the package, the benchmarks and the tests (not this one,
-    whose examples cite paths that do not exist)."""
-    return [README] + [p for d in SOURCE_DIRS for p in sorted((ROOT / d).rglob("*.py"))
-                       if p != Path(__file__).resolve()]
+    """README, the docs pages and every module of the package, the benchmarks and the tests
+    (not this one, whose examples cite paths that do not exist)."""
+    return [README, *PAGES] + [p for d in SOURCE_DIRS for p in sorted((ROOT / d).rglob("*.py"))
+                               if p != Path(__file__).resolve()]
+
+
+def test_readme_is_a_front_page_linking_every_docs_page() -> None:
+    text = README.read_text()
+    assert len(text.splitlines()) <= 150
+    for page in PAGES:
+        if page.name not in ("decisions.md", "research-log.md"):
+            assert f"docs/{page.name}" in text, page.name
 
 
 def test_every_cited_path_exists() -> None:
@@ -77,8 +89,8 @@ def test_cited_decisions_exist() -> None:
 
 # ------------------------------------------------------------------ metric keys
 def _readme_metric_keys() -> set[str]:
-    text = README.read_text()
-    start = text.index("with the flat metric keys (")
+    text = TRACKING.read_text()
+    start = text.index("the flat\nmetric keys (")
     end = text.index("). Episode returns", start)
     return set(re.findall(r"`((?:eval|train|decomposition|perf)/\w+)`", text[start:end]))
 
@@ -143,7 +155,7 @@ def _usage(name: str, parser: argparse.ArgumentParser, width: int = 96) -> str:
 
 
 def cli_synopsis() -> str:
-    """The README's synopsis block as the parsers give it (print it to update the README)."""
+    """docs/cli.md's synopsis block as the parsers give it (print it to update the page)."""
     from cast_rllib.cli import build_parser
 
     return "\n".join(_usage(name, sub) for name, sub in _subparsers(build_parser()).items())
@@ -155,9 +167,9 @@ def _flags(line: str) -> tuple[str, set[str]]:
 
 
 def _readme_synopsis() -> list[str]:
-    text = README.read_text()
+    text = CLI_PAGE.read_text()
     block = re.search(r"CLI synopsis.*?```text\n(.*?)```", text, re.S)
-    assert block, "README has no CLI synopsis block"
+    assert block, "docs/cli.md has no CLI synopsis block"
     return re.sub(r"\n\s+", " ", block.group(1)).strip().splitlines()
 
 

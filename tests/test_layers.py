@@ -3,7 +3,7 @@
 Every import of every module is read (function-level ones too; those under ``if
 TYPE_CHECKING:`` are type hints and left out). The module graph must have no cycle, and each
 part of the package (a subpackage, or a top-level module) may import only the parts of lower
-layers (the README's layout: the env and the pure-torch decomposition at the bottom, the RLlib
+layers (the project's layout: the env and the pure-torch decomposition at the bottom, the RLlib
 adapters above them, then Tune, tracking and reports, the single-run loop and the CLI on top).
 """
 

@@ -73,8 +73,9 @@ algo.stop()
 
 
 def test_background_fit_from_a_top_level_script(tmp_path) -> None:
-    """The README's snippet pasted into a file without an ``if __name__ == "__main__":``
-    guard trains through background fits (the fit worker never re-imports the script)."""
+    """The library snippet (docs/library.md) pasted into a file without an ``if __name__ ==
+    "__main__":`` guard trains through background fits (the fit worker never re-imports the
+    script)."""
     from rllib_helpers import TINY_PPO
 
     script = tmp_path / "user_script.py"

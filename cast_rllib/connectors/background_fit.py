@@ -4,10 +4,10 @@ A thread is not enough: the sampler (env stepping, RLlib connectors) and a fit's
 torch ops both need the GIL, so a fit thread only progresses in the gaps of the sampler and the
 two end up serialised (measured: ``benchmarks/training_throughput.py``). A :class:`FitWorker`
 actor runs the fits instead, on a CPU that Ray schedules and accounts for (a Tune trial
-reserves it as a bundle of its placement group, see ``connectors.config.fit_worker_bundle``). Ray runs it
-without re-importing the user's ``__main__``, so a plain script without an ``if __name__ ==
-"__main__":`` guard, a notebook and a Tune trial all work alike, and Ray ends it with its
-owner (a trial killed hard leaves no orphan).
+reserves it as a bundle of its placement group, see ``connectors.config.fit_worker_bundle``).
+Ray runs it without re-importing the user's ``__main__``, so a plain script without an ``if
+__name__ == "__main__":`` guard, a notebook and a Tune trial all work alike, and Ray ends it
+with its owner (a trial killed hard leaves no orphan).
 
 The worker keeps a replica of the trajectory buffer (fed with each iteration's new episodes,
 in order, so it equals the learner's buffer whenever a fit starts) and the model it trains; a

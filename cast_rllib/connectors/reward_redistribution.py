@@ -8,7 +8,8 @@ and GAE reads the rewritten rewards; decision "connector-placement"), on each le
    appends them to a bounded FIFO trajectory buffer (paper: ``Phi_m`` replay buffer);
 2. after ``warmup_episodes`` and then every ``fit_every`` iterations (Algorithm 1's M; by
    default ``max(10, N)``) fits the decomposer on the buffer (``trans_steps`` +
-   ``inv_steps`` updates on minibatches), by default in a background worker whose fit is swapped in ``fit_every`` iterations later;
+   ``inv_steps`` updates on minibatches), by default in a background worker whose fit is
+   swapped in ``fit_every`` iterations later;
 3. once a fitted model explains Q on held-out episodes (``ready_r2``, label-free), rewrites
    every agent's reward at steps ``0..T-1`` with ``sign * redistribute(batch)``; the
    artificial bootstrap step that PPO appends afterwards keeps reward 0. Until then, the

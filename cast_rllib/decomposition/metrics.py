@@ -127,5 +127,6 @@ def catch_credit(pred: np.ndarray, catches: np.ndarray,
     on_catch = np.where(caught, dev, 0.0).sum(axis=1)  # [B, N]
     spread = np.abs(dev).sum(axis=1)
     episodes = caught.any(axis=1) & (spread > 0)
-    share = float((on_catch[episodes] / spread[episodes]).mean()) if episodes.any() else float("nan")
+    share = (float((on_catch[episodes] / spread[episodes]).mean()) if episodes.any()
+             else float("nan"))
     return z, share

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,8 @@ import yaml
 from cast_rllib.algorithms.registry import experiment_methods
 from cast_rllib.algorithms.team import BASELINES
 from cast_rllib.connectors.methods import GROUND_TRUTH, PASSTHROUGH
+from cast_rllib.tune.errors import SweepConfigError
+from cast_rllib.tune.overrides import apply_sets, sets_label
 
 AXES = ("method", "n_predators", "variant", "seed", "sign")
 AXIS_TYPES = {"method": str, "n_predators": int, "variant": str, "seed": int, "sign": int}
@@ -41,10 +44,6 @@ DEFAULT_AXES = {"n_predators": [3], "variant": ["nonlinear"], "seed": [0], "sign
 SIGNLESS = tuple(GROUND_TRUTH) + PASSTHROUGH + tuple(BASELINES)  # no learned reward sign
 # pass-through sections: what every trial of a sweep (and a ``cast-rllib train``) trains with
 SECTIONS = ("ppo", "redistribution", "baselines", "rllib", "env_config")
-
-
-class SweepConfigError(ValueError):
-    """A sweep YAML that does not match the schema."""
 
 
 @dataclass
@@ -82,10 +81,18 @@ class SweepConfig:
         return {"iterations": self.iterations, **{k: getattr(self, k) for k in SECTIONS}}
 
 
-def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> SweepConfig:
-    """Load and validate a sweep YAML; ``overrides`` are merged over the file's top level."""
+def sweep_keys() -> list[str]:
+    """The keys a sweep YAML may hold."""
+    return [f.name for f in dataclasses.fields(SweepConfig) if f.name != "source"]
+
+
+def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None,
+               sets: Sequence[str] = ()) -> SweepConfig:
+    """Load and validate a sweep YAML; ``overrides`` (``--override`` JSON) are merged over
+    the file's top level, then the ``--set`` items apply in order."""
     data = _merge(read_mapping(path, "sweep config"), overrides or {})
-    return parse_sweep(data, source=str(path))
+    data = apply_sets(data, sets, sweep_keys())
+    return parse_sweep(data, source=" ".join([str(path)] + ([sets_label(sets)] if sets else [])))
 
 
 def read_mapping(path: str | Path, what: str) -> dict[str, Any]:

@@ -37,6 +37,7 @@ class SubmitArgs:
     mlflow_uri: str | None = None
     storage: str = "cast_runs"
     override: dict[str, Any] | None = None
+    sets: tuple[str, ...] = ()  # --set items, applied after override
     resume: bool = False
     wait: bool = True
     poll_seconds: float = 1.0
@@ -47,7 +48,8 @@ def submit_sweep(args: SubmitArgs, stdout: TextIO | None = None) -> dict[str, An
     from ray.job_submission import JobSubmissionClient
 
     stdout = stdout or sys.stdout
-    sweep = load_sweep(args.config, args.override)  # bad YAML fails here, not on the cluster
+    # bad YAML or overrides fail here, not on the cluster
+    sweep = load_sweep(args.config, args.override, args.sets)
     mlflow_uri = args.mlflow_uri or os.environ.get("MLFLOW_TRACKING_URI")
     if not mlflow_uri or not mlflow_uri.startswith(("http://", "https://")):
         raise ValueError(f"submit needs an MLflow tracking server that every node reaches "
@@ -62,6 +64,8 @@ def submit_sweep(args: SubmitArgs, stdout: TextIO | None = None) -> dict[str, An
                       "auto", "--mlflow-uri", mlflow_uri, "--storage", storage]
         if args.override:
             entrypoint += ["--override", json.dumps(args.override)]
+        for item in args.sets:
+            entrypoint += ["--set", item]
         if args.resume:
             entrypoint.append("--resume")
         client = JobSubmissionClient(args.address)
