@@ -58,6 +58,7 @@ def test_report_page_renders_in_a_headless_browser(chromium, tracked, tmp_path) 
     exp = client.get_experiment_by_name(tracked.experiment)
     report_runs = client.search_runs([exp.experiment_id], filter_string="tags.report = 'true'")
     assert report_runs and "index.html" in _artifact_names(client, report_runs[0].info.run_id)
+    assert out["report_run_id"] == report_runs[0].info.run_id  # the sweep's parent run
 
     index = tmp_path / "report" / "index.html"
     page = check_page(index.as_uri(), tmp_path / "index.png", wait_css="#runs", full_page=True)
@@ -77,6 +78,9 @@ def test_report_page_renders_in_a_headless_browser(chromium, tracked, tmp_path) 
     for run in trial_runs:
         assert run_url(UI_BASE, exp.experiment_id, run.info.run_id) in page.links
     assert any(link.startswith("data:text/csv;base64,") for link in page.links)
+    # the sweep's parent run, which holds the report, is linked; 6k env steps rank nothing
+    assert run_url(UI_BASE, exp.experiment_id, out["report_run_id"]) in page.links
+    assert "too short to rank the methods" in page.text and out["too_short"]
 
 
 def test_report_page_escapes_text(tmp_path) -> None:

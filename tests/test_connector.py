@@ -443,3 +443,28 @@ def test_the_connector_owns_the_fit_budget(method: str, inv: int) -> None:
                        ("inv_steps", "inv_steps"), ("sign", "sign")):
         with pytest.raises(ValueError, match=f"sets '{key}'.*key '{owner}' instead"):
             RedistributionConfig(method=method, decomposer={key: 1})
+
+
+def test_cast_reads_the_vectors_the_env_declares_unless_told_otherwise() -> None:
+    """CAST's methods add the env's observation vectors (``observation_vectors()``) to the
+    decomposer's inputs by default; STAS, an env without the hook, explicit ``obs_vectors``
+    and ``env_obs_vectors: false`` keep theirs (decision "obs-vectors")."""
+    from cast_rllib.algorithms.ppo import cast_ppo_config
+    from cast_rllib.connectors.learner import STATE_KEY
+    from cast_rllib.envs import PredatorPreyEnv
+    from episodic_spread import register as register_spread
+
+    def options(method="cast", **kw):
+        return cast_ppo_config(3, "nonlinear", method, **kw).learner_config_dict[STATE_KEY][
+            "decomposer"]
+
+    vectors = [list(p) for p in PredatorPreyEnv(n_predators=3).observation_vectors()]
+    assert len(vectors) == 8
+    for method in ("cast", "cast_l", "ca_t"):
+        assert options(method) == {"obs_vectors": vectors}
+    assert options("stas") == {}
+    assert options(redistribution={"env_obs_vectors": False}) == {}
+    assert options(redistribution={"decomposer": {"obs_vectors": [[0, 1]]}}) == {
+        "obs_vectors": [[0, 1]]}
+    config = cast_ppo_config(method="cast", env=register_spread(), env_config={"N": 3})
+    assert config.learner_config_dict[STATE_KEY]["decomposer"] == {}  # no hook: the paper's

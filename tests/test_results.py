@@ -39,6 +39,30 @@ def test_final_and_mean_returns_are_read_at_a_horizon() -> None:
     assert math.isnan(S.final_return(run, horizon=10_000))
 
 
+def test_an_evaluation_carried_into_the_next_iteration_counts_once() -> None:
+    """Stores logged before the metrics callback knew which iteration evaluated hold each
+    evaluation at its iteration and, repeated, at the next one."""
+    run = _run([10, 20, 30, 40, 50, 60])
+    iters, values = run.history[RETURN]
+    carried = values.copy()
+    carried[10::10] = values[9::10][:len(carried[10::10])]  # iteration 11 repeats 10, ...
+    run.history[RETURN] = (iters, carried)
+    steps, kept = S.evaluations(run)
+    assert kept.tolist() == [10, 20, 30, 40, 50, 60] and steps.tolist()[:2] == [10, 20]
+    assert S.final_return(run) == 40.0  # the last 5 evaluations, not the last 5 values
+
+
+def test_flat_metrics_count_an_evaluation_in_its_own_iteration_only() -> None:
+    from cast_rllib.algorithms.metrics import flat_metrics
+
+    stats = {"cast/episodes": 2.0, "cast/team_return_sum": 10.0,
+             "cast/team_return_sq_sum": 52.0, "cast/catches_sum": 1.0}
+    result = {"evaluation": {"env_runners": stats}, "env_runners": stats}
+    assert flat_metrics(result)["eval/episode_return_mean"] == 5.0
+    assert math.isnan(flat_metrics(result, evaluated=False)["eval/episode_return_mean"])
+    assert flat_metrics(result, evaluated=False)["train/episode_return_mean"] == 5.0
+
+
 def test_windows_and_the_late_fall() -> None:
     rising = _run([10, 20, 30, 40], every=25)  # evaluations at 50k, 100k, 150k, 200k
     np.testing.assert_allclose(S.window_means(rising, width=100_000), [15.0, 35.0])
@@ -80,3 +104,22 @@ def test_results_of_another_format_are_refused(tmp_path) -> None:
         json.dump({"format": 99, "runs": []}, fh)
     with pytest.raises(ValueError, match="format 99"):
         load_results(path)
+
+
+def test_a_report_of_runs_too_short_to_rank_says_so(tmp_path) -> None:
+    """The smoke sweep's length (a few thousand env steps) ranks nothing: the summary and the
+    page say so; runs to the separating budget carry no such note."""
+    from cast_rllib.report import build_report
+    from tracked_store import write_store
+
+    assert S.too_short_note([_run([1.0] * 40)]) == ""  # 800k env steps
+    note = S.too_short_note([_run([1.0, 2.0])])  # 40k env steps
+    assert "too short to rank the methods" in note and "40,000 env steps" in note
+    tracked = write_store(tmp_path / "store", iterations=3)
+    out = build_report(tracked.experiment, tmp_path / "report", workdir=tracked.workdir)
+    assert out["too_short"]
+    summary = (tmp_path / "report" / "summary.md").read_text()
+    assert "too short to rank the methods" in summary and "6,000 env steps" in summary
+    page = (tmp_path / "report" / "index.html").read_text()
+    assert 'id="note"' in page and 'id="parent-run"' in page
+    assert out["report_run_id"] in page

@@ -3,6 +3,7 @@ metrics and seeding (so PPO+CAST and the baselines are compared like for like)."
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -54,16 +55,32 @@ def resolve_env(n_predators: int, variant: str, seed: int, env: str | None,
     return env, {**(env_config or {}), "seed": seed}
 
 
-def env_agent_count(env: str, env_config: dict[str, Any]) -> int:
-    """Number of agents of a registered multi-agent env (builds one instance)."""
+def _env_property(env: str, env_config: dict[str, Any], read: Callable[[Any], Any]) -> Any:
+    """``read(instance)`` of one instance of a registered multi-agent env."""
     if not _global_registry.contains(ENV_CREATOR, env):
         raise ValueError(f"env {env!r} is not registered (ray.tune.registry.register_env)")
     instance = _global_registry.get(ENV_CREATOR, env)(env_config)
     try:
-        return len(instance.possible_agents)
+        return read(instance)
     finally:
         if hasattr(instance, "close"):
             instance.close()
+
+
+def env_agent_count(env: str, env_config: dict[str, Any]) -> int:
+    """Number of agents of a registered multi-agent env (builds one instance)."""
+    return _env_property(env, env_config, lambda instance: len(instance.possible_agents))
+
+
+def env_observation_vectors(env: str, env_config: dict[str, Any]) -> list[list[int]] | None:
+    """The 2-D vectors a registered env declares in its agents' observations
+    (``observation_vectors() -> [(i, j), ...]`` on the env or its ``par_env``), or None."""
+    def read(instance):
+        for target in (instance, getattr(instance, "par_env", None)):
+            if hasattr(target, "observation_vectors"):
+                return [[int(i), int(j)] for i, j in target.observation_vectors()]
+        return None
+    return _env_property(env, env_config, read)
 
 
 def apply_harness(config: AlgorithmConfig, env: str, env_config: dict[str, Any], seed: int,

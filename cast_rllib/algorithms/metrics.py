@@ -58,7 +58,11 @@ class CASTMetricsCallback(RLlibCallback):
             metrics_logger.log_value(key, value, reduce="sum")
 
     def on_train_result(self, *, algorithm, metrics_logger=None, result: dict, **kwargs) -> None:
-        flat = flat_metrics(result)
+        interval = algorithm.config.evaluation_interval
+        # RLlib carries the last evaluation's results into the next iteration's result: they
+        # count only in the iteration that evaluated (every evaluation_interval-th)
+        evaluated = bool(interval) and result.get("training_iteration", 0) % interval == 0
+        flat = flat_metrics(result, evaluated=evaluated)
         result.update(flat)
 
 
@@ -72,12 +76,13 @@ def _mean_std(stats: dict) -> tuple[float, float, float]:
     return mean, math.sqrt(max(var, 0.0)), float(stats[_CATCHES]) / n
 
 
-def flat_metrics(result: dict) -> dict[str, float]:
-    """The flat metric keys of a ``train()`` result (missing ones are NaN)."""
+def flat_metrics(result: dict, evaluated: bool = True) -> dict[str, float]:
+    """The flat metric keys of a ``train()`` result (missing ones are NaN); the ``eval/``
+    keys only where ``evaluated`` (this iteration ran the evaluation)."""
     out: dict[str, float] = {}
     train_mean, _, _ = _mean_std(result.get("env_runners", {}))
     out["train/episode_return_mean"] = train_mean
-    eval_stats = result.get("evaluation", {}).get("env_runners", {})
+    eval_stats = result.get("evaluation", {}).get("env_runners", {}) if evaluated else {}
     mean, std, catches = _mean_std(eval_stats)
     out["eval/episode_return_mean"] = mean
     out["eval/episode_return_std"] = std

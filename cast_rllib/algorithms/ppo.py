@@ -18,12 +18,13 @@ from ray.rllib.algorithms.ppo import PPO, PPOConfig
 from ray.tune.execution.placement_groups import PlacementGroupFactory
 
 from cast_rllib.algorithms.harness import (SHARED_MODULE, HarnessSettings, apply_harness,
-                                          apply_overrides, resolve_env)
+                                          apply_overrides, env_observation_vectors,
+                                          resolve_env)
 from cast_rllib.configuration import check_keys
 from cast_rllib.connectors import CASTPPOTorchLearner, RedistributionConfig
 from cast_rllib.connectors.config import fit_worker_bundle
 from cast_rllib.connectors.learner import STATE_KEY
-from cast_rllib.connectors.methods import check_method
+from cast_rllib.connectors.methods import ENV_VECTOR_METHODS, check_method
 from cast_rllib.ray_session import ensure_ray
 
 
@@ -91,9 +92,8 @@ def cast_ppo_config(n_predators: int = 3, variant: str = "nonlinear", method: st
     """
     check_method(method)
     settings = _settings(ppo)
-    red = RedistributionConfig.from_dict({**(redistribution or {}), "method": method,
-                                          "sign": sign, "seed": seed})
     env, env_config = resolve_env(n_predators, variant, seed, env, env_config)
+    red = redistribution_config(method, sign, seed, redistribution, env, env_config)
     config = (
         apply_harness(PPOConfig(algo_class=CASTPPO), env, env_config, seed, settings,
                       settings.train_batch_size)
@@ -108,6 +108,22 @@ def cast_ppo_config(n_predators: int = 3, variant: str = "nonlinear", method: st
     apply_overrides(config, overrides)
     validate_config(config)
     return config
+
+
+def redistribution_config(method: str, sign: int, seed: int,
+                          redistribution: dict[str, Any] | None, env: str,
+                          env_config: dict[str, Any]) -> RedistributionConfig:
+    """The learner connector's options: ``redistribution`` over the defaults and, for CAST's
+    methods with ``env_obs_vectors``, the vectors the env declares (``observation_vectors()``)
+    as the decomposer's ``obs_vectors`` where those are not set (decision "obs-vectors")."""
+    red = RedistributionConfig.from_dict({**(redistribution or {}), "method": method,
+                                          "sign": sign, "seed": seed})
+    if red.env_obs_vectors and method in ENV_VECTOR_METHODS and \
+            "obs_vectors" not in red.decomposer:
+        vectors = env_observation_vectors(env, env_config)
+        if vectors:
+            red.decomposer = {**red.decomposer, "obs_vectors": vectors}
+    return red
 
 
 def validate_config(config: PPOConfig) -> None:

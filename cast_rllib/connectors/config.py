@@ -56,6 +56,11 @@ class RedistributionConfig:
     warmup_inv_steps: int | None = None
     seed: int = 0
     decomposer: dict[str, Any] = field(default_factory=dict)  # e.g. CASTConfig overrides
+    # CAST's inputs (cast, cast_l, ca_t): the log lengths of the 2-D vectors the env declares
+    # in its observations (``observation_vectors()``; Predator-Prey: relative positions and
+    # velocities) beside the observation, unless ``decomposer.obs_vectors`` is set; False: the
+    # paper's inputs only. Decision "obs-vectors".
+    env_obs_vectors: bool = True
     # Episodes per minibatch of each fit. Paper I.4: 512; ours 64, so that a fit's 110 updates
     # fit in the fit_every window on the core that sampling leaves idle (decision
     # "fit-budget").

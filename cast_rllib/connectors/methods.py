@@ -46,6 +46,9 @@ GROUND_TRUTH: dict[str, str] = {  # method -> info key
     "gt_team": "team_reward",
     "gt_rank": "individual_reward",  # through a frozen per-agent rank-Gauss map
 }
+# learned decomposers whose inputs add the env's observation vectors by default
+# (RedistributionConfig.env_obs_vectors; STAS keeps its paper's inputs)
+ENV_VECTOR_METHODS = ("cast", "cast_l", "ca_t")
 MONOTONE_MAPPED = ("gt_rank",)  # ground-truth methods passed through a fixed monotone map
 PASSTHROUGH = ("episodic",)
 METHODS = tuple(LEARNED) + tuple(GROUND_TRUTH) + PASSTHROUGH

@@ -18,10 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
-from cast_rllib.report.data import RETURN, choose_signs, load_runs, select_runs
+from cast_rllib.report.data import load_runs, select_runs
 from cast_rllib.report.figures import (ABLATION_METHODS, N_VALUES, VARIANTS, causal_figure,
                                        curves_figure, spearman_table)
 from cast_rllib.report.html import DEFAULT_UI_BASE, write_index
+from cast_rllib.report.summaries import choose_signs, final_return, too_short_note
+from cast_rllib.tracking.parent import REPORT_DIR, find_sweep_parent, report_run
 
 METHOD_ORDER = ("cast", "cast_l", "ca_t", "stas", "qmix", "coma", "sqddpg", "gt", "gt_trans",
                 "gt_team", "gt_rank", "episodic")
@@ -79,35 +81,46 @@ def build_report(experiment: str, out_dir: str | Path, tracking_uri: str | None 
                          out / f"causal_structure_N{n}.png"):
             files.append(f"causal_structure_N{n}.png")
 
-    (out / "summary.md").write_text(_summary(experiment, selection, runs, methods, signs))
+    short = too_short_note(runs)
+    (out / "summary.md").write_text(_summary(experiment, selection, runs, methods, signs, short))
     files.append("summary.md")
-    files.append(write_index(out, experiment, _experiment_id(experiment, tracking_uri, workdir),
-                             files, all_runs, {r.run_id for r in runs}, ui_base))  # shows all
+    client, experiment_id = _client(experiment, tracking_uri, workdir)
+    # the run that holds the report (the sweep's parent), linked from the page
+    holder, created = (report_run(client, experiment_id) if log_to_mlflow
+                       else (find_sweep_parent(client, experiment_id), False))
+    files.append(write_index(out, experiment, experiment_id, files, all_runs,
+                             {r.run_id for r in runs}, ui_base, holder_run_id=holder,
+                             note=short))  # shows all
     if log_to_mlflow:
-        _log_report_run(experiment, out, files, tracking_uri, workdir)
+        for name in files:
+            client.log_artifact(holder, str(out / name), REPORT_DIR)
+        if created:
+            client.set_terminated(holder, "FINISHED")
     return {"out_dir": str(out), "files": files, "runs": len(all_runs),
             "runs_used": len(selection.runs), "unfinished": selection.unfinished,
-            "duplicates": selection.duplicates}
+            "duplicates": selection.duplicates, "report_run_id": holder,
+            "too_short": bool(short)}
 
 
-def _experiment_id(experiment: str, tracking_uri: str | None, workdir: str | Path) -> str:
-    """The id of ``experiment`` (it exists: ``load_runs`` has read it)."""
+def _client(experiment: str, tracking_uri: str | None, workdir: str | Path):
+    """An MLflow client of the store and the id of ``experiment`` (it exists: ``load_runs``
+    has read it)."""
     from mlflow.tracking import MlflowClient
 
     from cast_rllib.tracking import TrackingStore
 
-    uri = TrackingStore.resolve(tracking_uri, workdir).uri
-    return MlflowClient(uri).get_experiment_by_name(experiment).experiment_id
+    client = MlflowClient(TrackingStore.resolve(tracking_uri, workdir).uri)
+    return client, client.get_experiment_by_name(experiment).experiment_id
 
 
-def _summary(experiment, selection, runs, methods, signs) -> str:
+def _summary(experiment, selection, runs, methods, signs, short: str) -> str:
     header = ["method"] + [f"{v} N={n}" for v in VARIANTS for n in N_VALUES]
     rows = []
     for method in methods:
         row = [method]
         for v in VARIANTS:
             for n in N_VALUES:
-                vals = [r.final(RETURN, last=3) for r in runs
+                vals = [final_return(r) for r in runs
                         if r.method == method and r.variant == v and r.n_predators == n]
                 vals = [x for x in vals if math.isfinite(x)]
                 row.append(f"{np.mean(vals):.1f} ± {np.std(vals):.1f} ({len(vals)})"
@@ -115,25 +128,9 @@ def _summary(experiment, selection, runs, methods, signs) -> str:
         rows.append(row)
     sign_rows = [[m, str(n), v, str(s), str(sign)]
                  for (m, n, v, s), sign in sorted(signs.items(), key=lambda kv: str(kv[0]))]
-    return (f"# Summary of {experiment}\n\n"
+    return (f"# Summary of {experiment}\n\n" + (f"**{short}**\n\n" if short else "") +
             f"Runs: {selection.describe()}; after the sign search: {len(runs)}.\n\n"
-            "## Final evaluation return Q (mean of the last 3 evaluations; mean ± std over "
+            "## Final evaluation return Q (mean of the last 5 evaluations; mean ± std over "
             "seeds, number of seeds)\n\n" + _md_table(header, rows) +
             "\n## Chosen signs (paper 2.4: the sign with the better final evaluation return)\n\n"
             + _md_table(["method", "N", "variant", "seed", "sign"], sign_rows))
-
-
-def _log_report_run(experiment, out: Path, files, tracking_uri, workdir) -> None:
-    from mlflow.tracking import MlflowClient
-
-    from cast_rllib.tracking import TrackingStore
-    from cast_rllib.tracking.parent import REPORT_DIR, report_run
-
-    store = TrackingStore.resolve(tracking_uri, workdir)
-    client = MlflowClient(store.uri)
-    exp = client.get_experiment_by_name(experiment)
-    run_id, created = report_run(client, exp.experiment_id)  # the sweep's parent run
-    for name in files:
-        client.log_artifact(run_id, str(out / name), REPORT_DIR)
-    if created:
-        client.set_terminated(run_id, "FINISHED")

@@ -129,16 +129,3 @@ def select_runs(runs: list[RunData]) -> RunSelection:
                 continue
         latest[key] = run
     return RunSelection(list(latest.values()), unfinished, duplicates)
-
-
-def choose_signs(runs: list[RunData]) -> tuple[list[RunData], dict[tuple, int]]:
-    """Paper 2.4's sign search: per (method, N, variant, seed) keep the run whose final
-    evaluation return is better; returns the kept runs and the chosen sign per key."""
-    best: dict[tuple, RunData] = {}
-    for run in runs:
-        key = (run.method, run.n_predators, run.variant, run.seed)
-        score = run.final(RETURN, last=3)
-        if key not in best or (math.isfinite(score) and
-                               not (best[key].final(RETURN, last=3) >= score)):
-            best[key] = run
-    return list(best.values()), {k: r.sign for k, r in best.items()}

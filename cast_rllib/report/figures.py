@@ -12,7 +12,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from cast_rllib.report.data import RETURN, SPEARMAN, STEPS, RunData  # noqa: E402
+from cast_rllib.report.data import RETURN, SPEARMAN, RunData  # noqa: E402
+from cast_rllib.report.summaries import env_steps_of  # noqa: E402
 
 VARIANTS = ("linear", "nonlinear")
 VARIANT_LABEL = {"linear": "classic", "nonlinear": "nonlinear"}
@@ -35,14 +36,10 @@ def method_curve(runs: list[RunData]) -> tuple[np.ndarray, np.ndarray, np.ndarra
     """x = env steps, mean and std over seeds of the EMA-smoothed evaluation return."""
     curves = []
     for run in runs:
-        it, ret = run.curve(RETURN)
-        st_it, steps = run.curve(STEPS)
-        ok = np.isfinite(ret)
-        if ok.sum() == 0:
+        x, ret = env_steps_of(run, RETURN)  # one point per evaluation
+        if ret.size == 0:
             continue
-        step_of = dict(zip(st_it.tolist(), steps.tolist()))
-        x = np.array([step_of.get(i, np.nan) for i in it[ok]])
-        curves.append((x, ema(ret[ok])))
+        curves.append((x, ema(ret)))
     if not curves:
         return None
     length = min(len(c[0]) for c in curves)

@@ -17,7 +17,8 @@ import re
 from collections.abc import Collection, Sequence
 from pathlib import Path
 
-from cast_rllib.report.data import RETURN, RunData
+from cast_rllib.report.data import RunData
+from cast_rllib.report.summaries import final_return
 
 DEFAULT_UI_BASE = "http://127.0.0.1:5000"
 INDEX = "index.html"
@@ -30,6 +31,7 @@ th { background: #eee; }
 figure { margin: 1em 0; }
 img { max-width: 100%; border: 1px solid #ddd; }
 code { background: #f3f3f3; padding: 0 0.2em; }
+.note { background: #fff4d6; border-left: 4px solid #e0a800; padding: 0.5em 0.8em; }
 """
 
 
@@ -119,7 +121,7 @@ def _runs_table(runs: Sequence[RunData], used: Collection[str], experiment_id: s
                                         r.start_time))
     rows = []
     for run in order:
-        final = run.final(RETURN, last=3)
+        final = final_return(run)
         cells = [run.method, str(run.n_predators), run.variant, str(run.seed), f"{run.sign:+d}",
                  run.status, f"{final:.1f}" if math.isfinite(final) else "—",
                  "yes" if run.run_id in used else "no"]
@@ -132,25 +134,42 @@ def _runs_table(runs: Sequence[RunData], used: Collection[str], experiment_id: s
             "</tbody></table>")
 
 
+def _note(note: str) -> str:
+    return f'<p id="note" class="note"><strong>{html.escape(note)}</strong></p>\n' if note else ""
+
+
+def _holder(ui_base: str, experiment_id: str, run_id: str | None) -> str:
+    """The link to the sweep's parent run, which holds the trial runs and this report."""
+    if run_id is None:
+        return ""
+    url = html.escape(run_url(ui_base, experiment_id, run_id), quote=True)
+    return (f'; the sweep\'s parent run, which holds the trial runs and this report: '
+            f'<a id="parent-run" href="{url}">{html.escape(run_id)}</a>')
+
+
 def write_index(out: str | Path, experiment: str, experiment_id: str, files: Sequence[str],
                 runs: Sequence[RunData], used: Collection[str],
-                ui_base: str = DEFAULT_UI_BASE) -> str:
+                ui_base: str = DEFAULT_UI_BASE, holder_run_id: str | None = None,
+                note: str = "") -> str:
     """Write ``out/index.html`` from the report's ``files`` (already in ``out``) and the
-    trial ``runs`` it read (``used``: the run ids behind its figures and tables); returns the
-    file's name."""
+    trial ``runs`` it read (``used``: the run ids behind its figures and tables), linking the
+    run that holds the report (``holder_run_id``: the sweep's parent run) and showing
+    ``note`` (e.g. that the runs are too short to rank the methods) first; returns the file's
+    name."""
     out = Path(out)
     title = html.escape(f"{experiment}: report")
     experiment_url = html.escape(f"{ui_base.rstrip('/')}/#/experiments/{experiment_id}",
                                  quote=True)
     tables = "\n".join(markdown_to_html((out / name).read_text(), level_offset=2)
                        for name in files if name.endswith(".md"))
+    experiment_link = f'<a id="experiment" href="{experiment_url}">{html.escape(experiment)}</a>'
     page = f"""<!DOCTYPE html>
 <html lang="en">
 <head><meta charset="utf-8"><title>{title}</title><style>{_STYLE}</style></head>
 <body>
 <h1>{title}</h1>
-<p>MLflow experiment <a id="experiment" href="{experiment_url}">{html.escape(experiment)}</a>
-(id {html.escape(experiment_id)}).</p>
+{_note(note)}<p>MLflow experiment {experiment_link}
+(id {html.escape(experiment_id)}){_holder(ui_base, experiment_id, holder_run_id)}.</p>
 <h2>Figures</h2>
 {_figures(out, files)}
 <h2>Tables</h2>

@@ -20,10 +20,23 @@ FINAL_EVALUATIONS = 5
 WINDOW_STEPS = 200_000  # the width of a window of the learning curve (the late-fall check)
 
 
-def env_steps_of(run: RunData, key: str) -> tuple[np.ndarray, np.ndarray]:
-    """``key``'s finite values and the env steps (cumulative, ``env_steps``) at which each was
-    logged; iterations without a recorded step count are dropped."""
+def evaluations(run: RunData, key: str = RETURN) -> tuple[np.ndarray, np.ndarray]:
+    """``(iterations, values)`` of an evaluation metric, one per evaluation: runs logged
+    before the metrics callback counted an evaluation in its own iteration only carry each
+    value into the next iteration too (the same value one iteration later), dropped here."""
     iters, values = run.curve(key)
+    ok = np.isfinite(values)
+    iters, values = iters[ok], values[ok]
+    carried = np.zeros(iters.size, dtype=bool)
+    carried[1:] = (np.diff(iters) == 1) & (values[1:] == values[:-1])
+    return iters[~carried], values[~carried]
+
+
+def env_steps_of(run: RunData, key: str) -> tuple[np.ndarray, np.ndarray]:
+    """``key``'s finite values (one per evaluation for ``eval/`` keys) and the env steps
+    (cumulative, ``env_steps``) at which each was logged; iterations without a recorded step
+    count are dropped."""
+    iters, values = evaluations(run, key) if key.startswith("eval/") else run.curve(key)
     step_iters, steps = run.curve(STEPS)
     step_of = dict(zip(step_iters.tolist(), steps.tolist()))
     x = np.array([step_of.get(int(i), math.nan) for i in iters], dtype=np.float64)
@@ -90,3 +103,40 @@ def gap_closed(value: float, episodic: float, gt: float) -> float:
     if not all(math.isfinite(v) for v in (value, episodic, gt)) or gt <= episodic:
         return math.nan
     return (value - episodic) / (gt - episodic)
+
+
+def choose_signs(runs: list[RunData]) -> tuple[list[RunData], dict[tuple, int]]:
+    """Paper 2.4's sign search: per (method, N, variant, seed) keep the run whose final
+    evaluation return is better; returns the kept runs and the chosen sign per key."""
+    best: dict[tuple, RunData] = {}
+    for run in runs:
+        key = (run.method, run.n_predators, run.variant, run.seed)
+        score = final_return(run)
+        if key not in best or (math.isfinite(score) and
+                               not (final_return(best[key]) >= score)):
+            best[key] = run
+    return list(best.values()), {k: r.sign for k, r in best.items()}
+
+
+# Env steps per trial below which a report cannot rank the methods: where the learning
+# benchmark's CAST and episodic PPO curves (N=3, 3 seeds) first separate (decision
+# "ranking-budget").
+SEPARATING_ENV_STEPS = 400_000
+
+
+def trial_env_steps(run: RunData) -> float:
+    """The env steps a run trained (NaN if it logged none)."""
+    _, steps = run.curve(STEPS)
+    steps = steps[np.isfinite(steps)]
+    return float(steps.max()) if steps.size else math.nan
+
+
+def too_short_note(runs: list[RunData], separating: int = SEPARATING_ENV_STEPS) -> str:
+    """A warning for runs too short to rank the methods ("" when some run is long enough)."""
+    steps = [s for s in map(trial_env_steps, runs) if math.isfinite(s)]
+    if not steps or max(steps) >= separating:
+        return ""
+    return (f"These runs are too short to rank the methods: each trained at most "
+            f"{max(steps):,.0f} env steps, and the learning benchmark (benchmarks/README.md, "
+            f"\"Learning\") first separates CAST from episodic PPO at about {separating:,} env "
+            "steps per trial. They show that the stack works, not how the methods compare.")

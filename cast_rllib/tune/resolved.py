@@ -23,17 +23,19 @@ from cast_rllib.tune.trainable import build_trial_config
 def build_decomposer(trial: dict[str, Any], settings: dict[str, Any]):
     """The learned reward model a trial of a learned ``method`` starts with (on the trial's
     Predator-Prey env), as its learner connector builds it; None for other methods."""
-    from cast_rllib.connectors import RedistributionConfig
+    from cast_rllib.algorithms.harness import resolve_env
+    from cast_rllib.algorithms.ppo import redistribution_config
     from cast_rllib.connectors.methods import LEARNED
     from cast_rllib.envs import PredatorPreyEnv
 
     if trial["method"] not in LEARNED:
         return None
-    env = PredatorPreyEnv(**{**(settings.get("env_config") or {}),
-                             "n_predators": trial["n_predators"], "variant": trial["variant"]})
+    name, env_config = resolve_env(trial["n_predators"], trial["variant"], trial["seed"], None,
+                                   settings.get("env_config"))
+    env = PredatorPreyEnv(**env_config)
     agent = env.possible_agents[0]
-    options = RedistributionConfig.from_dict(
-        {**(settings.get("redistribution") or {}), "method": trial["method"]}).decomposer
+    options = redistribution_config(trial["method"], trial["sign"], trial["seed"],
+                                    settings.get("redistribution"), name, env_config).decomposer
     return LEARNED[trial["method"]](env.observation_space(agent).shape[0],
                                     int(env.action_space(agent).n), len(env.possible_agents),
                                     trial["seed"], options)
