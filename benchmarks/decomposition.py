@@ -152,7 +152,7 @@ def test_data(n: int, variant: str, prey: str):
 
 def with_obs_vectors(options: dict, n: int, wanted: bool) -> dict:
     """``options`` plus, if ``wanted``, ``obs_vectors`` = every (x, y) pair of the N-predator
-    observation (``--obs-vectors``; decision "obs-vectors-off")."""
+    observation (``--obs-vectors``; decision "obs-vectors")."""
     if not wanted:
         return options
     return {**options, "obs_vectors": PredatorPreyEnv(n_predators=n).observation_vectors()}

@@ -16,7 +16,7 @@ run can be continued in pieces (a resumed stream starts after the last chunk it 
 ``--inv-fits K`` then fits the iVAE on top of the final Phi_trans (``K`` fits of
 ``--inv-updates`` on ``--inv-episodes`` fresh episodes, held-out selection on) and prints
 section 3's columns after each fit. ``--obs-vectors`` adds the observation's 2-D vectors to
-the config (``CASTConfig.obs_vectors``; decision "obs-vectors-off").
+the config (``CASTConfig.obs_vectors``; decision "obs-vectors").
 
     python benchmarks/trans_probe.py --agents 15 --episodes 80000 --updates 2000 \\
         --config '{"val_fraction": 0.0}'

@@ -89,8 +89,8 @@ class CASTConfig:
     mask_lr: float | None = 1e-2  # phi_cau's Adam step (None: lr_inv); decision "mask-lr"
 
     # --- inputs and statistics (ours) ---
-    # Pairs (i, j) of observation dims adding log|(o_i, o_j)| (features.py); an option per N,
-    # decision "obs-vectors-off".
+    # Pairs (i, j) of observation dims adding log|(o_i, o_j)| (features.py); under RLlib the
+    # env's own by default (RedistributionConfig.env_obs_vectors), decision "obs-vectors".
     obs_vectors: tuple[tuple[int, int], ...] = ()
     stats_agent_episodes: int = 12_288  # each fit's statistics sample; decision "stats-sample"
 

@@ -4,7 +4,7 @@ length of named 2-D vectors in it (ours; not in the paper).
 A reward that fires inside a small disk of a relative position (a catch in Predator-Prey) is a
 needle for an MLP on standardised coordinates: at N=15 the catch radius 0.03 is 0.034 std of a
 relative position, and Phi_trans does not find it from Q, nor even from per-step supervision
-(decision "obs-vectors-off"). The same disk is a half-line of ``log |v|``. The feature
+(decision "obs-vectors"). The same disk is a half-line of ``log |v|``. The feature
 is a fixed function of the observation, so the reward model still sees observations, actions
 and Q only; which dimensions form vectors is the environment's layout, not its reward.
 """
