@@ -7,7 +7,9 @@ redistributed reward over time (the reward PPO learns from: ``sign * redistribut
 as the learner connector computes it) beside the true individual rewards when the env reports
 them (evaluation only), the causal structure (the soft mask ``C = sigmoid(phi_cau)`` per agent
 x named observation dim with the true reward dims outlined, Eq. 3 / A42, Fig. 4; the hard mask
-as a CSV table), and the per-step credits as JSON and CSV. The files can be logged to the
+as a CSV table), the per-step credits as JSON and CSV, and the catch credit (on catch steps,
+the catching predator's credit as a z-score of its own and the share of its episode credit on
+its catches; evaluation only). The files can be logged to the
 run's MLflow run.
 
 An env names its observation dims with ``observation_names() -> list[str]`` and (optionally)
@@ -176,7 +178,33 @@ def write_explanation(expl: Explanation, out: str | Path) -> list[Path]:
             for aid, row in zip(expl.agent_ids, expl.hard_mask):
                 writer.writerow([aid, *(f"{v:.4f}" for v in row)])
     files += _write_credits(expl, out)
+    if expl.catches is not None:
+        files.append(_write_catch_credit(expl, out))
     return files
+
+
+def catch_credit_of(expl: Explanation) -> dict[str, Any]:
+    """The credit the episodes' catches get (``decomposition.metrics.catch_credit``, the
+    metric the training logs live; evaluation only): over all episodes, and per agent."""
+    from cast_rllib.decomposition.metrics import catch_credit
+
+    mask = expl.batch.mask
+    z, share = catch_credit(expl.credits, expl.catches, mask)
+    agents = {}
+    for j, aid in enumerate(expl.agent_ids):
+        only = np.zeros_like(expl.catches)
+        only[..., j] = expl.catches[..., j]
+        agents[aid] = dict(zip(("z", "share"), catch_credit(expl.credits, only, mask)))
+    steps = int(((np.nan_to_num(expl.catches) > 0) & mask[..., None]).sum())
+    return {"catch_steps": steps, "z": z, "share": share, "per_agent": agents}
+
+
+def _write_catch_credit(expl: Explanation, out: Path) -> Path:
+    doc = catch_credit_of(expl)
+    clean = json.loads(json.dumps(doc), parse_constant=lambda _: None)  # NaN -> null
+    path = out / "catch_credit.json"
+    path.write_text(json.dumps(clean, indent=1))
+    return path
 
 
 def _part(values: np.ndarray | None, b: int, t: int) -> np.ndarray | None:
@@ -268,5 +296,9 @@ def run_explain(checkpoint: str | Path, episodes: int, out: str | Path,
     files = write_explanation(expl, out)
     if tracking_uri is not None:
         log_explanation(store.uri, run_id, files)
+    credit = catch_credit_of(expl) if expl.catches is not None else None
     return {"method": expl.method, "episodes": int(len(expl.lengths)), "out": str(out),
-            "files": [p.name for p in files], "mlflow_run_id": run_id}
+            "files": [p.name for p in files], "mlflow_run_id": run_id,
+            "catch_credit": None if credit is None else {
+                k: (None if isinstance(credit[k], float) and np.isnan(credit[k]) else credit[k])
+                for k in ("catch_steps", "z", "share")}}

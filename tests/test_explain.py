@@ -62,6 +62,19 @@ def test_explain_writes_the_models_credits(cast_checkpoint, tmp_path) -> None:
         table = list(csv.reader(f))
     assert table[0][1:] == doc["obs_names"] and len(table) == 1 + 3
     np.testing.assert_allclose(np.array(table[1][1:], dtype=float), expl.hard_mask[0], atol=1e-4)
+    # the catch credit: the live metric on these episodes, over all agents and per agent
+    from cast_rllib.decomposition.metrics import catch_credit
+    from cast_rllib.explain import catch_credit_of
+
+    credit = json.loads((tmp_path / "out" / "catch_credit.json").read_text())
+    assert set(credit["per_agent"]) == set(expl.agent_ids)
+    z, share = catch_credit(expl.credits, expl.catches, expl.batch.mask)
+    assert credit["catch_steps"] == int((expl.catches > 0).sum())
+    if credit["catch_steps"]:
+        assert credit["z"] == pytest.approx(z) and credit["share"] == pytest.approx(share)
+        assert catch_credit_of(expl)["z"] == pytest.approx(z)
+    else:
+        assert credit["z"] is None and np.isnan(z)
 
 
 def test_explain_refuses_what_it_cannot_explain(tmp_path) -> None:
