@@ -1,5 +1,5 @@
 """Fresh random-policy Predator-Prey episodes for the N=15 benchmarks (shared by
-``trans_probe.py --stream`` and ``decomposition.py``'s N=15 row with ``--obs-vectors``).
+``probes/trans_probe.py --stream`` and ``decomposition.py``'s N=15 row with ``--obs-vectors``).
 
 At N=15 Phi_trans overfits a fixed buffer before it fits Q (decision
 "decomposition-benchmark-plan"), and the ~150k episodes it needs do not fit in memory at once;

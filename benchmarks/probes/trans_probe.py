@@ -18,9 +18,9 @@ run can be continued in pieces (a resumed stream starts after the last chunk it 
 section 3's columns after each fit. ``--obs-vectors`` adds the observation's 2-D vectors to
 the config (``CASTConfig.obs_vectors``; decision "obs-vectors").
 
-    python benchmarks/trans_probe.py --agents 15 --episodes 80000 --updates 2000 \\
+    python benchmarks/probes/trans_probe.py --agents 15 --episodes 80000 --updates 2000 \\
         --config '{"val_fraction": 0.0}'
-    python benchmarks/trans_probe.py --agents 15 --stream 2000 --every 20 --minutes 30 \\
+    python benchmarks/probes/trans_probe.py --agents 15 --stream 2000 --every 20 --minutes 30 \\
         --inv-fits 4 --config '{"val_fraction": 0.0}'
 """
 
@@ -29,7 +29,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -37,6 +39,7 @@ import torch
 from cast_rllib.decomposition import CASTConfig, CASTModel
 from cast_rllib.decomposition.metrics import return_r2, spearman
 # benchmarks/decomposition.py: section 3's data and columns; streaming.py: the fresh chunks
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/
 from decomposition import env_data, evaluate, test_data, with_obs_vectors
 from streaming import StreamSpec, ivae_stage, stream
 

@@ -10,18 +10,21 @@ rewards r_tilde rank the true r: pooled (CAST-L's column), per agent, on non-cat
 only, and as a detector of catch agent-steps (AUROC); and against the true transformed reward
 g(r)_n. Ground truth is used for these metrics only.
 
-    python benchmarks/reward_anatomy.py --agents 15 /tmp/seed0.pt /tmp/seed1.pt
+    python benchmarks/probes/reward_anatomy.py --agents 15 /tmp/seed0.pt /tmp/seed1.pt
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from cast_rllib.decomposition import CASTConfig, CASTModel
 from cast_rllib.decomposition.metrics import causal_mask_auroc, return_r2, spearman
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/
 from decomposition import test_data  # benchmarks/decomposition.py
 
 
