@@ -9,14 +9,21 @@ import subprocess
 import sys
 import time
 
+from pathlib import Path
+
 import numpy as np
 import pytest
+import torch
 
 from cast_rllib.connectors import RewardRedistribution, register_method
-from cast_rllib.connectors.episodes import IncompleteEpisodeError, episodes_to_arrays
+from cast_rllib.connectors.buffer import TrajectoryBuffer
 from cast_rllib.connectors.config import default_fit_every
-from cast_rllib.decomposition import TrajectoryBatch
+from cast_rllib.connectors.episodes import IncompleteEpisodeError, episodes_to_arrays
+from cast_rllib.decomposition import CASTConfig, CASTModel, TrajectoryBatch
+from cast_rllib.decomposition.synthetic import synthetic_batch
 from rllib_helpers import blocks, run_learner_pipeline, tiny_config
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 class KnownDecomposer:
@@ -379,7 +386,7 @@ from cast_rllib.connectors.background_fit import FitWorker
 from cast_rllib.connectors.buffer import TrajectoryBuffer
 worker = FitWorker()
 worker.load(None, TrajectoryBuffer(1))
-print(ray.get(worker._actor.ready.remote()), flush=True)
+print(ray.get(worker._actor.ready.remote())[0], flush=True)
 time.sleep(600)
 """
 
@@ -468,3 +475,80 @@ def test_cast_reads_the_vectors_the_env_declares_unless_told_otherwise() -> None
         "obs_vectors": [[0, 1]]}
     config = cast_ppo_config(method="cast", env=register_spread(), env_config={"N": 3})
     assert config.learner_config_dict[STATE_KEY]["decomposer"] == {}  # no hook: the paper's
+
+
+def test_the_fit_device_and_its_resources() -> None:
+    """fit_device / async_fit_gpus: the GPU goes into the trial's resource request; bad pairs
+    are refused; 'auto' fits on the CPU where torch sees no GPU, and a model's state is
+    device-free (CPU tensors) whatever device it fitted on."""
+    from ray.tune.execution.placement_groups import PlacementGroupFactory
+
+    from cast_rllib.algorithms.ppo import CASTPPO, cast_ppo_config
+    from cast_rllib.connectors import RedistributionConfig
+    from cast_rllib.connectors.background_fit import resolve_device
+    from cast_rllib.connectors.config import fit_worker_bundle
+    from cast_rllib.tune.trainable import trial_resources
+
+    gpu = {"fit_device": "cuda", "async_fit_gpus": 1}
+    assert fit_worker_bundle("cast", gpu) == {"CPU": 1.0, "GPU": 1.0}
+    assert fit_worker_bundle("cast", {"fit_device": "auto", "async_fit_gpus": 0.5}) == {
+        "CPU": 1.0, "GPU": 0.5}
+    assert fit_worker_bundle("cast", {}) == {"CPU": 1.0}
+    assert fit_worker_bundle("gt", gpu) is None
+    request = CASTPPO.default_resource_request(cast_ppo_config(method="cast", redistribution=gpu))
+    assert request.bundles[-1] == {"CPU": 1.0, "GPU": 1.0}
+    pgf = trial_resources(1.0)({"trial": {"method": "cast"}, "settings": {"redistribution": gpu}})
+    assert isinstance(pgf, PlacementGroupFactory) and pgf.bundles[-1] == {"CPU": 1.0, "GPU": 1.0}
+    for options, match in (({"fit_device": "tpu"}, "fit_device must be one of"),
+                           ({"fit_device": "cuda"}, "set async_fit_gpus"),
+                           ({"async_fit_gpus": 1}, "never uses"),
+                           ({"fit_device": "cuda", "async_fit_gpus": -1}, "must be >= 0")):
+        with pytest.raises(ValueError, match=match):
+            RedistributionConfig.from_dict(options)
+    RedistributionConfig.from_dict({"fit_device": "cuda", "async_fit": False})  # the learner's
+    if not torch.cuda.is_available():
+        assert resolve_device("auto") == "cpu"
+        with pytest.raises(RuntimeError, match="sees no CUDA device"):
+            resolve_device("cuda")
+    model = CASTModel(CASTConfig(obs_dim=5, n_actions=5, n_agents=3))
+    batch, _ = synthetic_batch(40, horizon=6, n_agents=3, obs_dim=5, seed=0)
+    model.to_device(resolve_device("auto")).fit(batch, trans_steps=3, inv_steps=3, batch_size=8)
+    state = model.state_dict()
+    tensors = []
+
+    def collect(tree):
+        if isinstance(tree, torch.Tensor):
+            tensors.append(tree)
+        elif isinstance(tree, dict):
+            for value in tree.values():
+                collect(value)
+    collect(state)
+    assert tensors and all(t.device.type == "cpu" for t in tensors)
+    other = CASTModel(CASTConfig(obs_dim=5, n_actions=5, n_agents=3)).to_device("cpu")
+    other.load_state_dict(state)
+    np.testing.assert_array_equal(other.redistribute(batch), model.to_device("cpu")
+                                  .redistribute(batch))
+
+
+def test_a_gpu_fit_without_a_gpu_fails_clearly(tmp_path) -> None:
+    """A GPU that no node has: the fit worker refuses at once, naming the setting, and a sweep
+    asking for it is refused before Ray starts (never a trial pending for ever)."""
+    import ray
+
+    from cast_rllib.connectors.background_fit import FitWorker
+    from cast_rllib.ray_session import ensure_ray
+    from cast_rllib.tune import load_sweep
+    from cast_rllib.tune.runner import _check_resources
+
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a GPU")
+    sweep = load_sweep(ROOT / "tune_configs" / "smoke.yaml",
+                       sets=["redistribution.fit_device=cuda", "redistribution.async_fit_gpus=1"])
+    with pytest.raises(ValueError, match="asks for 1 GPU"):
+        _check_resources(sweep, cpus=2.0, gpus=0.0)
+    ensure_ray()
+    worker = FitWorker(gpus=1.0, device="cuda")
+    start = time.monotonic()
+    with pytest.raises(RuntimeError, match=r"async_fit_gpus\) and this Ray cluster has 0"):
+        worker.load(None, TrajectoryBuffer(1))
+    assert time.monotonic() - start < 30 and ray.is_initialized()

@@ -30,22 +30,47 @@ from cast_rllib.ray_session import ensure_ray
 START_TIMEOUT_SECONDS = 600.0
 
 
-class _FitWorkerActor:
-    """The actor's body: a buffer replica and the model being fitted."""
+def resolve_device(device: str) -> str:
+    """``"cpu"`` / ``"cuda"`` / ``"auto"`` (a GPU where torch sees one, else the CPU) as the
+    torch device a fit runs on here; ``"cuda"`` without a visible GPU raises."""
+    import torch
 
-    def __init__(self, threads: int) -> None:
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device == "cuda" and not torch.cuda.is_available():
+        raise RuntimeError("redistribution.fit_device='cuda', but torch sees no CUDA device in "
+                           "the fit's process (a CPU build of torch, or no GPU given to it)")
+    return device
+
+
+def on_device(model: Any, device: str) -> Any:
+    """``model`` on the torch ``device`` (a decomposer without ``to_device``, e.g. a user's
+    registered one, fits on the CPU only); returns the model."""
+    if hasattr(model, "to_device"):
+        return model.to_device(device)
+    if device != "cpu":
+        raise ValueError(f"fit_device {device!r}: the decomposer {type(model).__name__} has no "
+                         "to_device(device); fit it on the CPU")
+    return model
+
+
+class _FitWorkerActor:
+    """The actor's body: a buffer replica and the model being fitted (on ``device``)."""
+
+    def __init__(self, threads: int, device: str = "cpu") -> None:
         import torch
 
         torch.set_num_threads(threads)
+        self.device = resolve_device(device)
         self.model: Any = None
         self.buffer: TrajectoryBuffer | None = None
 
-    def ready(self) -> int:
-        """The worker's process id, once it runs."""
-        return os.getpid()
+    def ready(self) -> tuple[int, str]:
+        """The worker's process id and fit device, once it runs."""
+        return os.getpid(), self.device
 
     def load(self, model: Any, buffer_state: dict) -> None:
-        self.model = copy.deepcopy(model)  # Ray hands numpy arguments over read-only
+        self.model = on_device(copy.deepcopy(model), self.device)  # Ray's numpy is read-only
         self.buffer = TrajectoryBuffer(1)
         self.buffer.load_state_dict(buffer_state)
 
@@ -57,32 +82,54 @@ class _FitWorkerActor:
         start = time.perf_counter()
         info = self.model.fit(self.buffer.as_batch(), trans_steps=trans_steps,
                               inv_steps=inv_steps, batch_size=batch_size)
-        return self.model, info, time.perf_counter() - start
+        seconds = time.perf_counter() - start
+        if self.device == "cpu":
+            return self.model, info, seconds
+        return on_device(copy.deepcopy(self.model), "cpu"), info, seconds  # the learner's CPU
 
 
 class FitWorker:
     """Handle on one fit actor (started on first use, killed by :meth:`close`)."""
 
-    def __init__(self, threads: int = 1, cpus: float = 1.0) -> None:
-        self.threads, self.cpus = int(threads), float(cpus)
+    def __init__(self, threads: int = 1, cpus: float = 1.0, gpus: float = 0.0,
+                 device: str = "cpu") -> None:
+        self.threads, self.cpus, self.gpus, self.device = int(threads), float(cpus), \
+            float(gpus), device
         self._actor = None
         self.synced = False  # whether the actor's model and buffer equal the learner's
+        self.started_device: str | None = None  # the device its fits run on, once started
 
     def _start(self):
         import ray
 
         ensure_ray()
-        actor = ray.remote(_FitWorkerActor).options(num_cpus=self.cpus).remote(self.threads)
+        if self.gpus > 0:  # a GPU that no node has would leave the worker pending for ever
+            total = float(ray.cluster_resources().get("GPU", 0.0))
+            if total < self.gpus:
+                raise RuntimeError(
+                    f"the background reward-model fit asks Ray for {self.gpus:g} GPU "
+                    f"(redistribution.async_fit_gpus) and this Ray cluster has {total:g}: run "
+                    "on a node or cluster with a GPU, or set fit_device='cpu' and "
+                    "async_fit_gpus=0")
+        actor = ray.remote(_FitWorkerActor).options(
+            num_cpus=self.cpus, num_gpus=self.gpus).remote(self.threads, self.device)
         ready, _ = ray.wait([actor.ready.remote()], timeout=START_TIMEOUT_SECONDS)
+        need = f"{self.cpus:g} CPU" + (f" and {self.gpus:g} GPU" if self.gpus else "")
         if not ready:
             ray.kill(actor)
             raise RuntimeError(
-                f"the background reward-model fit needs {self.cpus:g} CPU, and its worker did not "
+                f"the background reward-model fit needs {need}, and its worker did not "
                 f"get it or did not start within {START_TIMEOUT_SECONDS:.0f} s (in a Tune "
                 "trial, reserve it: "
                 "the harness's algorithms and sweeps add it to their resource request; your own "
                 "trainable can add fit_worker_bundle()), or set redistribution.async_fit=False "
                 "to fit in the learner")
+        try:
+            _, self.started_device = ray.get(ready[0])
+        except Exception as err:  # noqa: BLE001 - e.g. fit_device 'cuda' without a GPU there
+            ray.kill(actor)
+            raise RuntimeError(f"the background reward-model fit's worker ({need}) did not "
+                               f"start: {err}") from None
         return actor
 
     def load(self, model: Any, buffer: TrajectoryBuffer) -> None:

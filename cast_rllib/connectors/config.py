@@ -19,6 +19,7 @@ OWNED_KEYS = {"batch_size": "fit_batch_size", "trans_steps": "trans_steps",
               "inv_steps": "inv_steps", "steps": "trans_steps", "sign": "sign"}
 
 
+FIT_DEVICES = ("cpu", "cuda", "auto")
 DEFAULT_FIT_EVERY = 10  # iterations between fits up to N = 10 agents (decision "fit-budget")
 
 
@@ -75,6 +76,12 @@ class RedistributionConfig:
     async_fit: bool = True
     async_fit_threads: int = 1  # torch intra-op threads of the fit worker
     async_fit_cpus: float = 1.0  # CPUs Ray reserves for the fit worker
+    # Where fits run: "cpu", "cuda" (a GPU; in the background, async_fit_gpus of it are
+    # reserved in the trial's placement group, on this machine or a cluster's GPU node) or
+    # "auto" (a GPU where the fit sees one, else the CPU). The model comes back to the CPU for
+    # the redistribution, and a state saved on one device loads on the other.
+    fit_device: str = "cpu"
+    async_fit_gpus: float = 0.0  # GPUs Ray reserves for the fit worker
     # Readiness (decision "readiness"): PPO keeps the env's episodic reward until a fitted
     # model's held-out R^2 of Q (``val_r2_trans``, label-free) reaches this; from then on the
     # redistributed reward. None: redistribute from the first fit on. A fit without a
@@ -99,6 +106,17 @@ class RedistributionConfig:
             raise ValueError(f"fit_batch_size must be >= 1, got {self.fit_batch_size!r}")
         if not self.async_fit_cpus > 0:
             raise ValueError(f"async_fit_cpus must be > 0, got {self.async_fit_cpus!r}")
+        if self.fit_device not in FIT_DEVICES:
+            raise ValueError(f"fit_device must be one of {FIT_DEVICES}, got {self.fit_device!r}")
+        if not 0 <= float(self.async_fit_gpus):
+            raise ValueError(f"async_fit_gpus must be >= 0, got {self.async_fit_gpus!r}")
+        if self.async_fit and self.fit_device == "cuda" and not self.async_fit_gpus > 0:
+            raise ValueError("fit_device='cuda' fits in a background worker that Ray gives a "
+                             "GPU only if it reserves one: set async_fit_gpus (e.g. 1), or "
+                             "async_fit=False to fit in the learner's process")
+        if self.fit_device == "cpu" and self.async_fit_gpus > 0:
+            raise ValueError(f"async_fit_gpus={self.async_fit_gpus:g} reserves a GPU that "
+                             "fit_device='cpu' never uses: set fit_device 'cuda' or 'auto'")
         if self.ready_r2 is not None and not -1.0 < float(self.ready_r2) <= 1.0:
             raise ValueError(f"ready_r2 must be None or in (-1, 1], got {self.ready_r2!r}")
         for name in ("buffer_size", "fit_every", "async_fit_threads"):
@@ -128,4 +146,9 @@ def fit_worker_bundle(method: str, redistribution: dict[str, Any] | None
     if method not in LEARNED:
         return None
     cfg = RedistributionConfig.from_dict({**(redistribution or {}), "method": method})
-    return {"CPU": float(cfg.async_fit_cpus)} if cfg.async_fit else None
+    if not cfg.async_fit:
+        return None
+    bundle = {"CPU": float(cfg.async_fit_cpus)}
+    if cfg.async_fit_gpus > 0:
+        bundle["GPU"] = float(cfg.async_fit_gpus)
+    return bundle

@@ -33,7 +33,8 @@ import torch
 from ray.rllib.connectors.connector_v2 import ConnectorV2
 from ray.rllib.core import ALL_MODULES
 
-from cast_rllib.connectors.background_fit import FitWorker, fit_result
+from cast_rllib.connectors.background_fit import (FitWorker, fit_result, on_device,
+                                                  resolve_device)
 from cast_rllib.connectors.buffer import TrajectoryBuffer
 from cast_rllib.connectors.config import RedistributionConfig, default_fit_every
 from cast_rllib.connectors.episodes import EpisodeArrays, episodes_to_arrays, write_rewards
@@ -60,7 +61,8 @@ class RewardRedistribution(ConnectorV2):
         self.agent_ids: list[str] | None = None
         self.last_fit: dict[str, float] = {}
         self.ready = self.cfg.ready_r2 is None  # readiness rule (latched once reached)
-        self._worker = FitWorker(self.cfg.async_fit_threads, self.cfg.async_fit_cpus)
+        self._worker = FitWorker(self.cfg.async_fit_threads, self.cfg.async_fit_cpus,
+                                 self.cfg.async_fit_gpus, self.cfg.fit_device)
         self._pending: Any = None  # the background fit: an ObjectRef, or a restored result
         self._swap_at: int | None = None  # the iteration at which it is swapped in
         self._gt_map: RankGauss | None = None  # gt_rank's frozen map (fitted on first batch)
@@ -90,8 +92,12 @@ class RewardRedistribution(ConnectorV2):
                 else:
                     start = time.perf_counter()
                     trans_steps, inv_steps, batch_size = self._fit_steps()
-                    info = self.decomposer.fit(self.buffer.as_batch(), trans_steps=trans_steps,
-                                               inv_steps=inv_steps, batch_size=batch_size)
+                    on_device(self.decomposer, resolve_device(self.cfg.fit_device))
+                    try:
+                        info = self.decomposer.fit(self.buffer.as_batch(), trans_steps=trans_steps,
+                                                   inv_steps=inv_steps, batch_size=batch_size)
+                    finally:
+                        on_device(self.decomposer, "cpu")  # the redistribution runs here
                     timing["fit_seconds"] = time.perf_counter() - start
                     timing["fit_wait_seconds"] = timing["fit_seconds"]
                     self._finish_fit(info)

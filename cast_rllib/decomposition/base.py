@@ -27,6 +27,26 @@ MIN_SPLIT_EPISODES = 20  # smaller batches get no held-out split (every episode 
 OBS_NORM_EPS = 1e-4  # ours: floor of the running std that standardises the observations
 
 
+def cpu_state(tree: Any) -> Any:
+    """A copy of a (nested) state with every tensor on the CPU: a model's ``state_dict`` is
+    device-free, so a state saved on one device loads on any other."""
+    if isinstance(tree, torch.Tensor):
+        return tree.detach().to("cpu", copy=True)
+    if isinstance(tree, dict):
+        return {k: cpu_state(v) for k, v in tree.items()}
+    if isinstance(tree, (list, tuple)):
+        return type(tree)(cpu_state(v) for v in tree)
+    return copy.deepcopy(tree)
+
+
+def move_optimizer(optimizer: torch.optim.Optimizer, device: torch.device) -> None:
+    """Move an optimiser's state (e.g. Adam's moments) to ``device``, beside its parameters."""
+    for state in optimizer.state.values():
+        for key, value in state.items():
+            if isinstance(value, torch.Tensor) and key != "step":
+                state[key] = value.to(device)
+
+
 class Inputs:
     """Torch inputs of a set of episodes: standardised observation features ``x``, one-hot
     ``a``/``e``, mask ``m``, scaled target ``q``."""
@@ -38,7 +58,7 @@ class Inputs:
 
     def select(self, rows: np.ndarray) -> "Inputs":
         """The episodes at positions ``rows``."""
-        pick = torch.as_tensor(rows)
+        pick = torch.as_tensor(rows, device=self.x.device)
         return Inputs(self.x[pick], self.a[pick], self.e[pick], self.m[pick], self.q[pick],
                       None if self.idx is None else self.idx[rows])
 
@@ -81,7 +101,33 @@ class DecomposerBase:
         self.q_stats = RunningMoments(1)
         self.steps_stats = RunningMoments(1)  # real agent-steps per episode
         self.rng = np.random.default_rng(config.seed)
+        # on the CPU whatever the device: the same seed draws the same noise everywhere
         self.torch_gen = torch.Generator().manual_seed(config.seed)
+        self.device = torch.device("cpu")  # of the networks and the inputs (to_device)
+
+    # -------------------------------------------------------------- device
+    def _networks(self) -> list[torch.nn.Module]:
+        """The model's torch modules (moved by :meth:`to_device`)."""
+        raise NotImplementedError
+
+    def _optimizers(self) -> list[torch.optim.Optimizer]:
+        raise NotImplementedError
+
+    def to_device(self, device: str | torch.device) -> "DecomposerBase":
+        """Fit and infer on ``device`` (``"cpu"``, ``"cuda"``, ``"cuda:1"``): the networks and
+        the optimisers' state move there, the inputs are built there; the minibatch sampling
+        and the latent noise stay on the CPU's generators, so a fit draws the same episodes
+        and noise on every device. ``state_dict`` stays on the CPU. Returns the model."""
+        device = torch.device(device)
+        if device.type == "cuda" and not torch.cuda.is_available():
+            raise RuntimeError(f"{self.method}: fit device {str(device)!r} asked for, but torch "
+                               "sees no CUDA device here (a CPU build of torch, or no GPU)")
+        for module in self._networks():
+            module.to(device)
+        for optimizer in self._optimizers():
+            move_optimizer(optimizer, device)
+        self.device = device
+        return self
 
     def _rng_state(self) -> dict[str, Any]:
         """Copies of the minibatch sampler's and the latent noise's RNG states."""
@@ -212,14 +258,15 @@ class DecomposerBase:
         x = (self.features(batch.obs[idx]) - mean) / std
         mask = batch.mask[idx]
         actions = np.where(mask[..., None], batch.actions[idx], 0)
-        a = torch.nn.functional.one_hot(torch.as_tensor(actions), c.n_actions).float()
+        dev = self.device
+        a = torch.nn.functional.one_hot(torch.as_tensor(actions).to(dev), c.n_actions).float()
         b, t = mask.shape
-        e = torch.eye(c.n_agents).expand(b, t, c.n_agents, c.n_agents)
+        e = torch.eye(c.n_agents, device=dev).expand(b, t, c.n_agents, c.n_agents)
         steps = mask.sum(axis=1) * c.n_agents
         q = (batch.episode_return[idx] - self._step_baseline() * steps) / self._q_scale()
         q = torch.as_tensor(q, dtype=torch.float32)
-        return Inputs(torch.as_tensor(x, dtype=torch.float32), a, e,
-                      torch.as_tensor(mask, dtype=torch.float32), q,
+        return Inputs(torch.as_tensor(x, dtype=torch.float32).to(dev), a, e,
+                      torch.as_tensor(mask, dtype=torch.float32).to(dev), q.to(dev),
                       idx if isinstance(idx, np.ndarray) else None)
 
     def _map(self, batch: TrajectoryBatch, fn: Callable[[Inputs], torch.Tensor],
@@ -230,5 +277,5 @@ class DecomposerBase:
             for start in range(0, batch.n_episodes, chunk):
                 sl = slice(start, start + chunk)
                 inp = self._inputs(batch, sl)
-                out[sl] = (fn(inp) * inp.m[..., None]).numpy()
+                out[sl] = (fn(inp) * inp.m[..., None]).cpu().numpy()
         return out

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from cast_rllib.decomposition.base import (INFERENCE_CHUNK, MIN_SPLIT_EPISODES, DecomposerBase,
-                                           Inputs, heldout_r2)
+                                           Inputs, cpu_state, heldout_r2)
 from cast_rllib.decomposition.batch import TrajectoryBatch
 from cast_rllib.decomposition.config import HIDDEN_FIELDS, CASTConfig
 from cast_rllib.decomposition.ivae import LATENT_NETWORKS, PhiInv
@@ -107,7 +107,7 @@ class CASTModel(DecomposerBase):
         """Phi_trans's transformed individual rewards ``r_tilde [B, T, N]`` in units of Q."""
         self._check(batch)
         scale, base = self._q_scale(), self._step_baseline()
-        shift = torch.as_tensor(self._agent_shift(), dtype=torch.float32)
+        shift = torch.as_tensor(self._agent_shift(), dtype=torch.float32, device=self.device)
         return self._map(batch, lambda inp: (self._rt(inp) + shift) * scale + base)
 
     def individual_rewards(self, batch: TrajectoryBatch, network: str = "phi_enc"
@@ -149,11 +149,17 @@ class CASTModel(DecomposerBase):
         inv = {} if self.phi_inv is None else {"phi_inv": self.phi_inv.state_dict()}
         return {
             **self._base_state(),
-            "phi_trans": copy.deepcopy(self.phi_trans.state_dict()),
-            "opt_trans": copy.deepcopy(self.opt_trans.state_dict()),
+            "phi_trans": cpu_state(self.phi_trans.state_dict()),
+            "opt_trans": cpu_state(self.opt_trans.state_dict()),
             **inv, "rt_mean": self.rt_mean.copy(),
             "counters": (self.n_fits, self.trans_updates, self.inv_updates),
         }
+
+    def _networks(self) -> list[torch.nn.Module]:
+        return [self.phi_trans] + ([] if self.phi_inv is None else [self.phi_inv.nets])
+
+    def _optimizers(self) -> list[torch.optim.Optimizer]:
+        return [self.opt_trans] + ([] if self.phi_inv is None else [self.phi_inv.opt])
 
     def _load_state(self, state: dict[str, Any]) -> None:
         self._load_base_state(state, ("obs_dim", "n_actions", "n_agents", "obs_vectors",
@@ -226,6 +232,7 @@ class CASTModel(DecomposerBase):
             torch.manual_seed(c.seed + restart * RESTART_SEED_STRIDE)
             head = PhiInv(c, self.feat_dim, self.features.mask)
         head.normaliser.load_state_dict(self.phi_inv.normaliser.state_dict())
+        head.nets.to(self.device)  # drawn on the CPU, as the model's own
         return head
 
     def _train_selected(self, batch, train_idx, val, steps, batch_size, loss_fn, optimizer,
@@ -303,7 +310,7 @@ class CASTModel(DecomposerBase):
         if self.trans_updates == 0:
             return
         inp = self._inputs(batch, idx[: self.config.stats_episodes])
-        real = frozen_rt(inp)[inp.m.bool()].numpy()  # [M, N]
+        real = frozen_rt(inp)[inp.m.bool()].cpu().numpy()  # [M, N]
         self.rt_mean = real.mean(axis=0).astype(np.float64)
         if self.phi_inv is not None:
             self.phi_inv.normaliser.fit(real)
@@ -317,15 +324,19 @@ class FrozenRt:
 
     def __init__(self, rt_fn, n_episodes: int, horizon: int, n_agents: int) -> None:
         self.rt_fn = rt_fn
-        self.values = torch.zeros(n_episodes, horizon, n_agents)
+        self.values: torch.Tensor | None = None  # on the inputs' device, from the first call
+        self.shape = (n_episodes, horizon, n_agents)
         self.known = np.zeros(n_episodes, dtype=bool)
 
     def __call__(self, inp: Inputs) -> torch.Tensor:
+        if self.values is None:
+            self.values = torch.zeros(self.shape, device=inp.x.device)
         new = np.flatnonzero(~self.known[inp.idx])
         if new.size:
-            self.values[torch.as_tensor(inp.idx[new])] = self.rt_fn(inp.select(new))
+            rows = torch.as_tensor(inp.idx[new], device=self.values.device)
+            self.values[rows] = self.rt_fn(inp.select(new))
             self.known[inp.idx[new]] = True
-        return self.values[torch.as_tensor(inp.idx)]
+        return self.values[torch.as_tensor(inp.idx, device=self.values.device)]
 
 
 class CASTLinear(CASTModel):

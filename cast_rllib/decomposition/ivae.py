@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from cast_rllib.decomposition.base import INFERENCE_CHUNK, Inputs
+from cast_rllib.decomposition.base import INFERENCE_CHUNK, Inputs, cpu_state
 from cast_rllib.decomposition.networks import (MAX_LOGVAR, MIN_LOGVAR, InvNetworks, gaussian_kl,
                                                gaussian_nll)
 from cast_rllib.decomposition.rt_normalisation import RankGauss
@@ -81,7 +81,7 @@ class PhiInv:
 
     def loss(self, inp: Inputs, rt: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
         """Eq. 5: negative ELBO per real step + lambda * sum C."""
-        eps = torch.randn(rt.shape, generator=gen)
+        eps = torch.randn(rt.shape, generator=gen).to(rt.device)  # CPU noise on any device
         per_step = (self.step_nll(inp, rt, eps) * inp.m).sum() / inp.m.sum()
         return per_step + self._sparsity()
 
@@ -91,7 +91,7 @@ class PhiInv:
         (same noise: it is drawn for all episodes at once) at a peak memory that does not grow
         with the held-out split."""
         with torch.no_grad():
-            eps = torch.randn(rt.shape, generator=gen)
+            eps = torch.randn(rt.shape, generator=gen).to(rt.device)
             total = sum(float((self.step_nll(part, part_rt, part_eps) * part.m).sum())
                         for part, part_rt, part_eps in zip(inp.chunks(chunk), rt.split(chunk),
                                                            eps.split(chunk)))
@@ -101,12 +101,13 @@ class PhiInv:
     def causal_mask(self, hard: bool) -> np.ndarray:
         """``C = sigmoid(phi_cau) [N, D]``; ``hard``: entries below the threshold are 0 (A42)."""
         with torch.no_grad():
-            c = torch.sigmoid(self.nets.phi_cau).numpy().astype(np.float64)
+            c = torch.sigmoid(self.nets.phi_cau).cpu().numpy().astype(np.float64)
         return np.where(c < self.config.mask_threshold, 0.0, c) if hard else c
 
     def _hard_context(self, inp: Inputs) -> torch.Tensor:
         """``C^n * o_t^n`` (+ action, agent index) under the hard mask (Eq. A42)."""
-        hard = torch.as_tensor(self.causal_mask(hard=True), dtype=torch.float32)
+        hard = torch.as_tensor(self.causal_mask(hard=True), dtype=torch.float32,
+                               device=inp.x.device)
         return self.nets.masked_context(inp.x, inp.a, inp.e, hard)
 
     def posterior(self, inp: Inputs, rt: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -126,8 +127,8 @@ class PhiInv:
                            network: str = "phi_enc") -> torch.Tensor:
         """:meth:`latent_means` with the latent conventions applied (see :meth:`calibrate`)."""
         mean, std = self.latent_stats[network]
-        mean, std, orient = (torch.as_tensor(v, dtype=torch.float32) for v in
-                             (mean, std, self.orientation))
+        mean, std, orient = (torch.as_tensor(v, dtype=torch.float32, device=inp.x.device)
+                             for v in (mean, std, self.orientation))
         return (self.latent_means(inp, rt, network) - mean) / std * orient
 
     def calibrate(self, inp: Inputs, rt: torch.Tensor, chunk: int = INFERENCE_CHUNK) -> None:
@@ -142,11 +143,11 @@ class PhiInv:
             means = {net: torch.cat([self.latent_means(part, part_rt, net)
                                      for part, part_rt in parts]) for net in LATENT_NETWORKS}
         self.latent_stats = {
-            net: (mu[real].mean(dim=0).double().numpy(),
-                  np.maximum(mu[real].std(dim=0).double().numpy(), 1e-6))
+            net: (mu[real].mean(dim=0).double().cpu().numpy(),
+                  np.maximum(mu[real].std(dim=0).double().cpu().numpy(), 1e-6))
             for net, mu in means.items()}
         mu_r, rt_r = means["phi_enc"][real], rt[real]
-        slope = ((mu_r - mu_r.mean(0)) * (rt_r - rt_r.mean(0))).sum(dim=0).double().numpy()
+        slope = ((mu_r - mu_r.mean(0)) * (rt_r - rt_r.mean(0))).sum(dim=0).double().cpu().numpy()
         self.orientation = np.where(slope < 0, -1.0, 1.0)
 
     # ------------------------------------------------------------------ state
@@ -155,7 +156,7 @@ class PhiInv:
         return copy.deepcopy(self.nets.state_dict())
 
     def state_dict(self) -> dict[str, Any]:
-        return {"nets": self.params_state(), "opt": copy.deepcopy(self.opt.state_dict()),
+        return {"nets": cpu_state(self.nets.state_dict()), "opt": cpu_state(self.opt.state_dict()),
                 "normaliser": self.normaliser.state_dict(),
                 "orientation": self.orientation.copy(),
                 "latent_stats": copy.deepcopy(self.latent_stats)}

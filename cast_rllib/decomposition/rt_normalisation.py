@@ -34,8 +34,8 @@ class RankGauss:
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         """Map ``x [..., n_columns]``; values beyond the outer knots are clamped."""
-        knots = torch.as_tensor(self.knots, dtype=x.dtype)  # [C, K]
-        targets = torch.as_tensor(self.targets, dtype=x.dtype)
+        knots = torch.as_tensor(self.knots, dtype=x.dtype, device=x.device)  # [C, K]
+        targets = torch.as_tensor(self.targets, dtype=x.dtype, device=x.device)
         flat = x.reshape(-1, knots.shape[0]).T.contiguous()  # [C, M]
         hi = torch.searchsorted(knots, flat).clamp(1, knots.shape[1] - 1)
         x0, x1 = knots.gather(1, hi - 1), knots.gather(1, hi)

@@ -25,7 +25,6 @@ fixed seed (``eval_seed``) and reused on every call.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import itertools
 import math
@@ -37,7 +36,7 @@ import torch
 from torch import nn
 
 from cast_rllib.configuration import ANY, check_keys, without_removed
-from cast_rllib.decomposition.base import DecomposerBase, Inputs
+from cast_rllib.decomposition.base import DecomposerBase, Inputs, cpu_state
 from cast_rllib.decomposition.batch import TrajectoryBatch
 from cast_rllib.decomposition.config import COMMON_REMOVED, budget_removed
 from cast_rllib.decomposition.features import check_obs_vectors
@@ -130,7 +129,8 @@ class STASNetwork(nn.Module):
         h0 = self.inp(torch.cat([x, a], dim=-1))
         h = h0 + self.time.weight[:t][None, :, None, :] + self.agent.weight[None, None, :, :]
         seq = h.permute(0, 2, 1, 3).reshape(b * n, t, -1)
-        causal = torch.triu(torch.ones(t, t, dtype=torch.bool), diagonal=1)  # True = hidden
+        causal = torch.triu(torch.ones(t, t, dtype=torch.bool, device=x.device),
+                            diagonal=1)  # True = hidden
         padding = (m <= 0)[:, None, :].expand(b, n, t).reshape(b * n, t)
         seq = self.temporal(seq, mask=causal, src_key_padding_mask=padding)
         h = seq.reshape(b, n, t, -1).permute(0, 2, 1, 3)  # [B, T, N, E]
@@ -185,7 +185,7 @@ class STASModel(DecomposerBase):
         for inp in self._minibatches(batch, idx, steps, batch_size):
             perms = torch.stack([torch.randperm(self.config.n_agents, generator=self.torch_gen)
                                  for _ in range(self.config.n_coalitions)])
-            pred = (self.net(inp.x, inp.a, inp.m, coalition_masks(perms))
+            pred = (self.net(inp.x, inp.a, inp.m, coalition_masks(perms).to(self.device))
                     * inp.m[..., None]).sum(dim=(1, 2))
             loss_t = ((inp.q - pred) ** 2).mean()
             self.opt.zero_grad(set_to_none=True)
@@ -195,8 +195,9 @@ class STASModel(DecomposerBase):
             loss = float(loss_t.detach())
         self.net.eval()  # per-agent offsets summing to 0 (decision "align-agents")
         sample = np.sort(self.rng.permutation(batch.n_episodes)[: self.config.stats_episodes])
+        masks = self._eval_masks.to(self.device)
         raw = self._map(batch.select(sample),
-                        lambda inp: self.net(inp.x, inp.a, inp.m, self._eval_masks), chunk=128)
+                        lambda inp: self.net(inp.x, inp.a, inp.m, masks), chunk=128)
         means = raw[batch.mask[sample]].mean(axis=0)
         self.agent_shift = means.mean() - means
         return {"loss_trans": loss}
@@ -205,17 +206,24 @@ class STASModel(DecomposerBase):
         """``r_hat [B, T, N]`` in units of Q (deterministic Shapley average)."""
         self._check(batch)
         scale, base = self._q_scale(), self._step_baseline()
-        shift = torch.as_tensor(self.agent_shift, dtype=torch.float32)
-        return self._map(batch, lambda inp: (self.net(inp.x, inp.a, inp.m, self._eval_masks)
+        shift = torch.as_tensor(self.agent_shift, dtype=torch.float32, device=self.device)
+        masks = self._eval_masks.to(self.device)
+        return self._map(batch, lambda inp: (self.net(inp.x, inp.a, inp.m, masks)
                                              + shift) * scale + base, chunk=128)
 
     def redistribute(self, batch: TrajectoryBatch) -> np.ndarray:
         return self.individual_rewards(batch)
 
     def state_dict(self) -> dict[str, Any]:
-        return {**self._base_state(), "net": copy.deepcopy(self.net.state_dict()),
-                "opt": copy.deepcopy(self.opt.state_dict()), "updates": self.updates,
+        return {**self._base_state(), "net": cpu_state(self.net.state_dict()),
+                "opt": cpu_state(self.opt.state_dict()), "updates": self.updates,
                 "agent_shift": self.agent_shift.copy()}
+
+    def _networks(self) -> list[torch.nn.Module]:
+        return [self.net]
+
+    def _optimizers(self) -> list[torch.optim.Optimizer]:
+        return [self.opt]
 
     def _load_state(self, state: dict[str, Any]) -> None:
         self._load_base_state(state, ("obs_dim", "n_actions", "n_agents", "embed_dim",

@@ -109,13 +109,32 @@ def _local_cpus() -> float:
     return float(os.cpu_count() or 1)
 
 
-def _check_resources(sweep: SweepConfig, cpus: float) -> None:
+def _local_gpus() -> float:
+    """GPUs of the Ray this process uses: the running one's, else what torch sees here."""
+    import ray
+
+    if ray.is_initialized():
+        return float(ray.cluster_resources().get("GPU", 0.0))
+    import torch
+
+    return float(torch.cuda.device_count())
+
+
+def _check_resources(sweep: SweepConfig, cpus: float, gpus: float | None = None) -> None:
     """Refuse a sweep whose trials can never be scheduled (they would stay PENDING forever):
-    every trial needs ``cpus_per_trial`` plus, for a learned method, its fit worker's CPU."""
+    every trial needs ``cpus_per_trial`` plus, for a learned method, its fit worker's CPU (and
+    GPU, ``async_fit_gpus``)."""
     from cast_rllib.connectors.config import fit_worker_bundle
 
     for trial in sweep.trials():
         fit = fit_worker_bundle(trial["method"], sweep.redistribution)
+        if fit and fit.get("GPU"):
+            have = _local_gpus() if gpus is None else gpus
+            if fit["GPU"] > have:
+                raise ValueError(f"{sweep.source}: a {trial['method']} trial's background fit "
+                                 f"asks for {fit['GPU']:g} GPU (redistribution.async_fit_gpus) "
+                                 f"and this machine's Ray has {have:g}: run it on a cluster "
+                                 "with a GPU node (--address), or fit on the CPU")
         need = sweep.cpus_per_trial + (fit["CPU"] if fit else 0.0)
         if need > cpus:
             detail = (f" + {fit['CPU']:g} for its background fit (redistribution."
