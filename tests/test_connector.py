@@ -552,3 +552,59 @@ def test_a_gpu_fit_without_a_gpu_fails_clearly(tmp_path) -> None:
     with pytest.raises(RuntimeError, match=r"async_fit_gpus\) and this Ray cluster has 0"):
         worker.load(None, TrajectoryBuffer(1))
     assert time.monotonic() - start < 30 and ray.is_initialized()
+
+
+@pytest.mark.parametrize("kind", ["rank_gauss", "r_tilde"])
+def test_reward_map_is_a_per_agent_monotone_map_refitted_at_each_swap(kind) -> None:
+    """reward_map: the redistributed reward through a per-agent increasing map fitted on the
+    buffer's latest episodes when a new model is swapped in, kept until the next swap, and
+    restored exactly from a checkpoint (decision "reward-map")."""
+    from cast_rllib.decomposition.rt_normalisation import RankGauss
+
+    first, module = _episodes(40, seed=0)
+    later, _ = _episodes(20, seed=1)
+    cfg = {"method": "cast", "warmup_episodes": 1, "fit_every": 2, "trans_steps": 3,
+           "inv_steps": 3, "async_fit": False, "fit_batch_size": 16, "reward_map": kind,
+           "reward_map_episodes": 30}
+    piece = RewardRedistribution(config=cfg)
+    piece(rl_module=module, batch={}, episodes=first)  # fit 1, map fitted on it
+    model, fitted = piece.decomposer, piece._reward_map
+    sample = piece.buffer.latest(30)
+    expected = RankGauss(3)
+    expected.fit(model.redistribute(sample)[sample.mask],
+                 model.transformed_rewards(sample)[sample.mask] if kind == "r_tilde" else None)
+    np.testing.assert_allclose(fitted.knots, expected.knots)
+    np.testing.assert_allclose(fitted.targets, expected.targets)
+    arrays = episodes_to_arrays(first)
+    raw = model.redistribute(arrays.batch)
+    got = _agent_rewards(first)
+    for j, aid in enumerate(arrays.agent_ids):
+        values = raw[..., j][arrays.batch.mask]
+        order = np.argsort(values, kind="stable")
+        assert (np.diff(got[aid][order]) >= -1e-9).all()  # increasing in the latent
+    if kind == "r_tilde":  # the latent's order on the scale of each agent's own r_tilde
+        rt = model.transformed_rewards(sample)[sample.mask]
+        assert np.ptp(got[arrays.agent_ids[0]]) == pytest.approx(
+            np.ptp(np.clip(rt[:, 0], *expected.targets[0, [0, -1]])), rel=0.5)
+    twin = RewardRedistribution(config=cfg)
+    twin.set_state(copy.deepcopy(piece.get_state()))
+    assert twin._map_fits == piece._map_fits == 1
+    replay = copy.deepcopy(later)
+    piece(rl_module=module, batch={}, episodes=later)  # no swap (fit_every 2): the same map
+    twin(rl_module=module, batch={}, episodes=replay)
+    assert piece._reward_map is fitted and piece.n_fits == 1
+    for a, b in zip(_agent_rewards(later).values(), _agent_rewards(replay).values()):
+        np.testing.assert_array_equal(a, b)
+    piece(rl_module=module, batch={}, episodes=copy.deepcopy(later))  # fit 2: refitted
+    assert piece.n_fits == 2 and piece._map_fits == 2 and piece._reward_map is not fitted
+
+
+def test_reward_map_settings_are_checked() -> None:
+    from cast_rllib.connectors import RedistributionConfig
+
+    for options, match in (({"reward_map": "sigmoid"}, "reward_map must be one of"),
+                           ({"method": "stas", "reward_map": "r_tilde"}, "has none"),
+                           ({"reward_map_episodes": 0}, "reward_map_episodes must be >= 1")):
+        with pytest.raises(ValueError, match=match):
+            RedistributionConfig.from_dict(options)
+    RedistributionConfig.from_dict({"method": "stas", "reward_map": "rank_gauss"})

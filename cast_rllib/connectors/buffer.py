@@ -74,6 +74,14 @@ class TrajectoryBuffer:
         return TrajectoryBatch(obs=self._obs[:s, :t], actions=self._actions[:s],
                                episode_return=self._q[:s], mask=mask, next_obs=self._obs[:s, 1:])
 
+    def latest(self, k: int) -> TrajectoryBatch:
+        """The ``k`` most recently added episodes (fewer if the buffer holds fewer), newest
+        first."""
+        k = min(int(k), self.size)
+        if k < 1:
+            raise ValueError("the trajectory buffer is empty")
+        return self.as_batch().select((self._next - 1 - np.arange(k)) % self.size)
+
     def state_dict(self) -> dict:
         s = self.size
         return {

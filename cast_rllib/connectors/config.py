@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from cast_rllib.configuration import check_field_types, check_keys
-from cast_rllib.connectors.methods import LEARNED, check_method
+from cast_rllib.connectors.methods import ENV_VECTOR_METHODS, LEARNED, check_method
 
 # decomposer options that are this config's (the fit budget, the sign) -> its key
 OWNED_KEYS = {"batch_size": "fit_batch_size", "trans_steps": "trans_steps",
@@ -20,6 +20,7 @@ OWNED_KEYS = {"batch_size": "fit_batch_size", "trans_steps": "trans_steps",
 
 
 FIT_DEVICES = ("cpu", "cuda", "auto")
+REWARD_MAPS = ("none", "rank_gauss", "r_tilde")
 DEFAULT_FIT_EVERY = 10  # iterations between fits up to N = 10 agents (decision "fit-budget")
 
 
@@ -57,6 +58,14 @@ class RedistributionConfig:
     warmup_inv_steps: int | None = None
     seed: int = 0
     decomposer: dict[str, Any] = field(default_factory=dict)  # e.g. CASTConfig overrides
+    # The policy-side shape of a learned reward: a per-agent monotone map of the redistributed
+    # reward, refitted label-free on the buffer's latest reward_map_episodes at each swap of
+    # the model: "none" (the decomposer's own scale; CAST: the prior's standardised latent),
+    # "rank_gauss" (onto N(0, 1)) or "r_tilde" (onto the quantiles of the agent's own Phi_trans
+    # r_tilde, CAST's methods only: the latent's order, the return's magnitudes). Decision
+    # "reward-map".
+    reward_map: str = "none"
+    reward_map_episodes: int = 2000
     # CAST's inputs (cast, cast_l, ca_t): the log lengths of the 2-D vectors the env declares
     # in its observations (``observation_vectors()``; Predator-Prey: relative positions and
     # velocities) beside the observation, unless ``decomposer.obs_vectors`` is set; False: the
@@ -106,6 +115,11 @@ class RedistributionConfig:
             raise ValueError(f"fit_batch_size must be >= 1, got {self.fit_batch_size!r}")
         if not self.async_fit_cpus > 0:
             raise ValueError(f"async_fit_cpus must be > 0, got {self.async_fit_cpus!r}")
+        if self.reward_map not in REWARD_MAPS:
+            raise ValueError(f"reward_map must be one of {REWARD_MAPS}, got {self.reward_map!r}")
+        if self.reward_map == "r_tilde" and self.method not in ENV_VECTOR_METHODS:
+            raise ValueError(f"reward_map='r_tilde' maps onto CAST's Phi_trans output; method "
+                             f"{self.method!r} has none (use 'rank_gauss' or 'none')")
         if self.fit_device not in FIT_DEVICES:
             raise ValueError(f"fit_device must be one of {FIT_DEVICES}, got {self.fit_device!r}")
         if not 0 <= float(self.async_fit_gpus):
@@ -119,7 +133,7 @@ class RedistributionConfig:
                              "fit_device='cpu' never uses: set fit_device 'cuda' or 'auto'")
         if self.ready_r2 is not None and not -1.0 < float(self.ready_r2) <= 1.0:
             raise ValueError(f"ready_r2 must be None or in (-1, 1], got {self.ready_r2!r}")
-        for name in ("buffer_size", "fit_every", "async_fit_threads"):
+        for name in ("buffer_size", "fit_every", "async_fit_threads", "reward_map_episodes"):
             if getattr(self, name) is not None and int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
         for name in ("warmup_trans_steps", "warmup_inv_steps"):

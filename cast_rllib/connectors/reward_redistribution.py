@@ -66,6 +66,9 @@ class RewardRedistribution(ConnectorV2):
         self._pending: Any = None  # the background fit: an ObjectRef, or a restored result
         self._swap_at: int | None = None  # the iteration at which it is swapped in
         self._gt_map: RankGauss | None = None  # gt_rank's frozen map (fitted on first batch)
+        # reward_map: the policy-side map of a learned reward, refitted after every swap
+        self._reward_map: RankGauss | None = None
+        self._map_fits = 0  # the model (n_fits) it was fitted for
 
     # ------------------------------------------------------------------ pipeline
     def __call__(self, *, rl_module, batch, episodes, explore=None, shared_data=None,
@@ -102,7 +105,8 @@ class RewardRedistribution(ConnectorV2):
                     timing["fit_wait_seconds"] = timing["fit_seconds"]
                     self._finish_fit(info)
             if self.n_fits and self.ready:
-                new_rewards = self.cfg.sign * self.decomposer.redistribute(arrays.batch)
+                new_rewards = self.cfg.sign * self._shaped(
+                    self.decomposer.redistribute(arrays.batch), arrays.batch.mask)
         elif method in GROUND_TRUTH:
             new_rewards = self._ground_truth(arrays, GROUND_TRUTH[method])
             if method in MONOTONE_MAPPED:
@@ -206,8 +210,25 @@ class RewardRedistribution(ConnectorV2):
         if self._gt_map is None:
             self._gt_map = RankGauss(values.shape[-1])
             self._gt_map.fit(values[mask])
-        mapped = self._gt_map(torch.as_tensor(values, dtype=torch.float64)).numpy()
-        return np.where(mask[..., None], mapped, 0.0)
+        return _apply(self._gt_map, values, mask)
+
+    def _shaped(self, values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """``reward_map``: the redistributed reward ``values [B, T, N]`` through a per-agent
+        monotone map, fitted (label-free) on the buffer's latest ``reward_map_episodes`` after
+        each swap: onto N(0, 1) (``rank_gauss``) or onto the quantiles of each agent's own
+        Phi_trans r_tilde (``r_tilde``: the latent's order, the return's magnitudes); decision
+        "reward-map"."""
+        kind = self.cfg.reward_map
+        if kind == "none":
+            return values
+        if self._reward_map is None or self._map_fits != self.n_fits:
+            sample = self.buffer.latest(self.cfg.reward_map_episodes)
+            onto = (self.decomposer.transformed_rewards(sample)[sample.mask]
+                    if kind == "r_tilde" else None)
+            self._reward_map = RankGauss(values.shape[-1])
+            self._reward_map.fit(self.decomposer.redistribute(sample)[sample.mask], onto)
+            self._map_fits = self.n_fits
+        return _apply(self._reward_map, values, mask)
 
     def _log(self, metrics, arrays: EpisodeArrays, new_rewards: np.ndarray | None,
              timing: dict[str, float]) -> None:
@@ -255,6 +276,8 @@ class RewardRedistribution(ConnectorV2):
             "decomposer": None if self.decomposer is None else self.decomposer.state_dict(),
             "buffer": self.buffer.state_dict() if self.cfg.checkpoint_buffer else None,
             "gt_map": None if self._gt_map is None else self._gt_map.state_dict(),
+            "reward_map": (None if self._reward_map is None
+                           else {**self._reward_map.state_dict(), "fits": self._map_fits}),
         }
 
     def set_state(self, state: dict[str, Any]) -> None:
@@ -276,6 +299,11 @@ class RewardRedistribution(ConnectorV2):
         if state.get("gt_map") is not None:
             self._gt_map = RankGauss(len(state["gt_map"]["knots"]))
             self._gt_map.load_state_dict(state["gt_map"])
+        self._reward_map, self._map_fits = None, 0
+        if state.get("reward_map") is not None:
+            self._reward_map = RankGauss(len(state["reward_map"]["knots"]))
+            self._reward_map.load_state_dict(state["reward_map"])
+            self._map_fits = int(state["reward_map"]["fits"])
         self._worker.close()  # its replica is of another run: reloaded at the next fit
         self._pending, self._swap_at = None, None
         pending = state.get("pending_fit")
@@ -284,6 +312,12 @@ class RewardRedistribution(ConnectorV2):
             model.load_state_dict(pending["decomposer"])
             self._pending = (model, pending["info"], pending["seconds"])
             self._swap_at = int(pending["swap_at"])
+
+
+def _apply(monotone: RankGauss, values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """``values [B, T, N]`` through a per-agent map; masked steps stay 0."""
+    mapped = monotone(torch.as_tensor(values, dtype=torch.float64)).numpy()
+    return np.where(mask[..., None], mapped, 0.0)
 
 
 def _n_actions(rl_module, episodes, agent_id: str) -> int:
