@@ -293,6 +293,25 @@ def test_rank_gauss_spreads_a_heavy_tailed_bulk_and_keeps_order() -> None:
     assert spearman(out[None], values[None]) > 0.999
 
 
+def test_a_large_heldout_side_is_scored_on_its_smallest_hashes(monkeypatch) -> None:
+    """Of a held-out side larger than the cap, the same episodes are scored wherever they
+    lie in the buffer; the others are neither scored nor trained on."""
+    import cast_rllib.decomposition.base as base
+
+    monkeypatch.setattr(base, "MAX_HELDOUT_EPISODES", 5)
+    batch, _ = synthetic_batch(400, horizon=4, n_agents=3, obs_dim=5, seed=3)
+    model = _model()
+    train, val = model._split(batch)
+    assert val.size == 5 and np.all(np.diff(val) > 0)
+    monkeypatch.setattr(base, "MAX_HELDOUT_EPISODES", 10_000)
+    _, whole = model._split(batch)
+    assert set(val) < set(whole) and not set(train) & set(whole)  # unscored: not trained
+    order = np.random.default_rng(0).permutation(batch.n_episodes)
+    monkeypatch.setattr(base, "MAX_HELDOUT_EPISODES", 5)
+    _, moved = model._split(batch.select(order))
+    assert sorted(order[moved]) == sorted(val)
+
+
 def test_validation_split_follows_the_episodes_not_their_positions() -> None:
     """A FIFO buffer turns over between fits: an episode keeps its side of the split."""
     batch, _ = synthetic_batch(400, horizon=4, n_agents=3, obs_dim=5, seed=3)

@@ -24,6 +24,10 @@ from cast_rllib.decomposition.normalization import RunningMoments
 INFERENCE_CHUNK = 1024  # episodes per forward pass at inference and held-out scoring
 STATS_CHUNK = 1024  # episodes per update of the observation statistics
 MIN_SPLIT_EPISODES = 20  # smaller batches get no held-out split (every episode trains)
+# ours: the held-out episodes scored by a fit, at most (the smallest hashes of the held-out
+# side): scoring the whole split of a large buffer cost more than the fit's updates (decision
+# "heldout-selection")
+MAX_HELDOUT_EPISODES = 1024
 OBS_NORM_EPS = 1e-4  # ours: floor of the running std that standardises the observations
 
 
@@ -232,7 +236,8 @@ class DecomposerBase:
         An episode's side is a function of its content (a hash of its first observations and
         Q), not of its position: a buffer that grows or turns over between fits keeps every
         episode on the side it was on, so the held-out score of a later fit never rates a
-        state on episodes that an earlier fit trained on.
+        state on episodes that an earlier fit trained on. Of a held-out side larger than
+        ``MAX_HELDOUT_EPISODES``, the episodes with the smallest hashes are scored.
         """
         n = batch.n_episodes
         if n < MIN_SPLIT_EPISODES or self.config.val_fraction == 0:
@@ -243,7 +248,10 @@ class DecomposerBase:
                                                      digest_size=8).digest(), "little")
                       for i in range(n)], dtype=np.uint64) / float(2**64)
         is_val = u < self.config.val_fraction
-        return self.rng.permutation(np.flatnonzero(~is_val)), np.flatnonzero(is_val)
+        val = np.flatnonzero(is_val)
+        if val.size > MAX_HELDOUT_EPISODES:  # the rest stay held out, unscored
+            val = np.sort(val[np.argsort(u[val], kind="stable")[:MAX_HELDOUT_EPISODES]])
+        return self.rng.permutation(np.flatnonzero(~is_val)), val
 
     def _minibatches(self, batch: TrajectoryBatch, idx: np.ndarray, steps: int,
                      batch_size: int) -> Iterator[Inputs]:
