@@ -608,3 +608,24 @@ def test_reward_map_settings_are_checked() -> None:
         with pytest.raises(ValueError, match=match):
             RedistributionConfig.from_dict(options)
     RedistributionConfig.from_dict({"method": "stas", "reward_map": "rank_gauss"})
+
+
+def test_the_default_buffer_keeps_240k_agent_episodes() -> None:
+    """buffer_size None: max(10k, 240k / N) episodes, resolved from the first batch's agents
+    (decision "buffer-size")."""
+    from cast_rllib.connectors.buffer import default_capacity
+
+    assert [default_capacity(n) for n in (3, 6, 15, 30)] == [80_000, 40_000, 16_000, 10_000]
+    buffer = TrajectoryBuffer(None)
+    assert len(buffer) == 0 and buffer.capacity is None
+    empty = TrajectoryBuffer(1)
+    empty.load_state_dict(buffer.state_dict())  # saved before its first episode
+    assert empty.capacity is None and len(empty) == 0
+    batch, _ = synthetic_batch(5, horizon=4, n_agents=3, obs_dim=5, seed=0)
+    buffer.add(batch)
+    assert buffer.capacity == 80_000 and len(buffer) == 5
+    restored = TrajectoryBuffer(1)
+    restored.load_state_dict(buffer.state_dict())
+    assert restored.capacity == 80_000
+    np.testing.assert_array_equal(restored.latest(2).obs, buffer.latest(2).obs)
+    assert RewardRedistribution(config={"method": "cast"}).buffer.capacity is None

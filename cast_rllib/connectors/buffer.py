@@ -7,6 +7,19 @@ import numpy as np
 from cast_rllib.decomposition import TrajectoryBatch
 
 
+# The default capacity (decision "buffer-size"): every episode of a run to the paper's horizon
+# at N=3 (2M env steps = 80k episodes), as the paper's 2e6-trajectory buffer; in agent-episodes
+# (memory grows with the agents and their observations), at least 10k episodes.
+BUFFER_AGENT_EPISODES = 240_000
+MIN_BUFFER_EPISODES = 10_000
+
+
+def default_capacity(n_agents: int) -> int:
+    """Episodes the buffer keeps by default: ``max(10k, 240k / N)`` (80k at N=3, 40k at N=6,
+    16k at N=15)."""
+    return max(MIN_BUFFER_EPISODES, BUFFER_AGENT_EPISODES // max(1, int(n_agents)))
+
+
 class TrajectoryBuffer:
     """Ring buffer of ``capacity`` episodes; the oldest are overwritten first.
 
@@ -14,22 +27,27 @@ class TrajectoryBuffer:
     actions and Q. The horizon grows if a longer episode arrives (shorter ones are padded).
     """
 
-    def __init__(self, capacity: int) -> None:
-        if capacity < 1:
+    def __init__(self, capacity: int | None) -> None:
+        """``capacity`` episodes; None: :func:`default_capacity` of the first batch's agents."""
+        if capacity is not None and capacity < 1:
             raise ValueError(f"buffer capacity must be >= 1, got {capacity}")
-        self.capacity = int(capacity)
+        self.capacity = None if capacity is None else int(capacity)
         self.size = 0
         self._next = 0
         self._obs: np.ndarray | None = None  # [C, T+1, N, D]
         self._actions: np.ndarray | None = None  # [C, T, N]
-        self._q = np.zeros(self.capacity, dtype=np.float32)
-        self._lengths = np.zeros(self.capacity, dtype=np.int64)
+        self._q = np.zeros(self.capacity or 0, dtype=np.float32)
+        self._lengths = np.zeros(self.capacity or 0, dtype=np.int64)
 
     def __len__(self) -> int:
         return self.size
 
     def add(self, batch: TrajectoryBatch) -> None:
         b, t, n, d = batch.obs.shape
+        if self.capacity is None:
+            self.capacity = default_capacity(n)
+            self._q = np.zeros(self.capacity, dtype=np.float32)
+            self._lengths = np.zeros(self.capacity, dtype=np.int64)
         if self._obs is None:
             self._obs = np.zeros((self.capacity, t + 1, n, d), dtype=np.float32)
             self._actions = np.zeros((self.capacity, t, n), dtype=np.int64)
@@ -93,6 +111,8 @@ class TrajectoryBuffer:
 
     def load_state_dict(self, state: dict) -> None:
         self.__init__(state["capacity"])
+        if self.capacity is None:  # saved before its first episode
+            return
         s = int(state["size"])
         if state["obs"] is not None:
             self._obs = np.zeros((self.capacity,) + state["obs"].shape[1:], dtype=np.float32)

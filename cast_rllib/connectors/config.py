@@ -40,8 +40,10 @@ class RedistributionConfig:
 
     method: str = "cast"
     sign: int = 1  # policy-side sign of learned rewards (paper 2.4: try both)
-    # Paper: up to 2e6 trajectories. Ours: 10k episodes (~100 MB at N=3, 1.9 GB at N=15).
-    buffer_size: int = 10_000
+    # Paper: up to 2e6 trajectories. None: every episode of a 2M-step run at N=3 (80k), 240k
+    # agent-episodes at larger N (40k at N=6, 16k at N=15; at least 10k); decision
+    # "buffer-size".
+    buffer_size: int | None = None
     warmup_episodes: int = 160  # paper I.4: 4e3 warm-up time steps = 160 episodes of 25
     # Iterations between fits (Algorithm 1's M; Table A3's value is lost). None: max(10, N),
     # so that a fit (its cost grows with N) fits in the window; decision "fit-budget".
