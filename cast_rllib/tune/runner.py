@@ -65,6 +65,7 @@ def run_sweep(sweep: SweepConfig, *, storage_path: str | Path = "cast_runs",
             trainable,
             param_space={"trial": tune.grid_search(sweep.trials()),
                          "settings": sweep.trial_settings()},
+            tune_config=tune.TuneConfig(max_concurrent_trials=sweep.max_concurrent),
             run_config=tune.RunConfig(
                 name=sweep.name, storage_path=str(storage),
                 stop={"training_iteration": sweep.iterations},

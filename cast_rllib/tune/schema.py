@@ -9,10 +9,13 @@ A sweep YAML has these keys (only ``name`` and ``grid`` are required)::
       variant: [nonlinear]           # linear | nonlinear
       seed: [0, 1]
       sign: [1, -1]                  # only methods with a learned reward get both signs
+    also:                            # more grid points: partial grids over the grid's axes
+      - {method: [cast], seed: [0], sign: [-1]}
     iterations: 5                    # training budget per trial (2000 env steps each)
     checkpoint_every: 1
     max_failures: 2                  # Tune FailureConfig: retries per trial
     cpus_per_trial: 1
+    max_concurrent: 1                # trials at a time (default: as many as the CPUs allow)
     ppo: {...}                       # PPOSettings overrides (cast_rllib.algorithms)
     redistribution: {...}            # RedistributionConfig overrides (cast_rllib.connectors)
     rllib: {...}                     # AlgorithmConfig attribute overrides, passed through
@@ -50,10 +53,14 @@ SECTIONS = ("ppo", "redistribution", "baselines", "rllib", "env_config")
 class SweepConfig:
     name: str
     grid: dict[str, list[Any]]
+    # more grid points: partial grids whose missing axes take the main grid's values, e.g.
+    # [{method: [cast, stas], seed: [0], sign: [-1]}] (the paper's sign search on one seed)
+    also: list[dict[str, list[Any]]] = field(default_factory=list)
     iterations: int = 5
     checkpoint_every: int = 1
     max_failures: int = 2
     cpus_per_trial: float = 1.0
+    max_concurrent: int | None = None  # trials at a time (None: as many as resources allow)
     ppo: dict[str, Any] = field(default_factory=dict)
     redistribution: dict[str, Any] = field(default_factory=dict)
     baselines: dict[str, Any] = field(default_factory=dict)  # {qmix: {...}, coma: ..., sqddpg: ...}
@@ -66,14 +73,15 @@ class SweepConfig:
         methods without a learned reward; duplicates removed, order preserved)."""
         axes = {**DEFAULT_AXES, **self.grid}
         seen, out = set(), []
-        for values in itertools.product(*(axes[a] for a in AXES)):
-            trial = dict(zip(AXES, values))
-            if trial["method"] in SIGNLESS:
-                trial["sign"] = 1
-            key = tuple(trial.values())
-            if key not in seen:
-                seen.add(key)
-                out.append(trial)
+        for grid in [axes] + [{**axes, **extra} for extra in self.also]:
+            for values in itertools.product(*(grid[a] for a in AXES)):
+                trial = dict(zip(AXES, values))
+                if trial["method"] in SIGNLESS:
+                    trial["sign"] = 1
+                key = tuple(trial.values())
+                if key not in seen:
+                    seen.add(key)
+                    out.append(trial)
         return out
 
     def trial_settings(self) -> dict[str, Any]:
@@ -120,25 +128,19 @@ def parse_sweep(data: dict[str, Any], source: str = "<dict>") -> SweepConfig:
             raise SweepConfigError(f"{source}: missing required key {key!r}")
     if not isinstance(data["name"], str) or not data["name"].strip():
         raise SweepConfigError(f"{source}: 'name' must be a non-empty string")
-    grid = data["grid"]
-    if not isinstance(grid, dict) or not grid:
-        raise SweepConfigError(f"{source}: 'grid' must be a non-empty mapping of axes")
-    bad_axes = sorted(set(grid) - set(AXES))
-    if bad_axes:
-        raise SweepConfigError(f"{source}: unknown grid axis/axes {bad_axes}; "
-                               f"allowed: {list(AXES)}")
-    if "method" not in grid:
+    _check_grid(data["grid"], source, "grid")
+    if "method" not in data["grid"]:
         raise SweepConfigError(f"{source}: grid.method is required")
-    for axis, values in grid.items():
-        if not isinstance(values, list) or not values:
-            raise SweepConfigError(f"{source}: grid.{axis} must be a non-empty list, "
-                                   f"got {values!r}")
-        want = AXIS_TYPES[axis]
-        for v in values:
-            if isinstance(v, bool) or not isinstance(v, want):
-                raise SweepConfigError(f"{source}: grid.{axis} values must be {want.__name__}, "
-                                       f"got {v!r}")
-    _check_values(grid, source)
+    also = data.get("also", [])
+    if not isinstance(also, list):
+        raise SweepConfigError(f"{source}: 'also' must be a list of partial grids, got {also!r}")
+    for k, extra in enumerate(also):
+        _check_grid(extra, source, f"also[{k}]")
+    if data.get("max_concurrent") is not None and (
+            isinstance(data["max_concurrent"], bool) or not isinstance(data["max_concurrent"], int)
+            or data["max_concurrent"] < 1):
+        raise SweepConfigError(f"{source}: 'max_concurrent' must be a positive integer or null, "
+                               f"got {data['max_concurrent']!r}")
     for key in ("iterations", "checkpoint_every", "max_failures"):
         if key in data and (isinstance(data[key], bool) or not isinstance(data[key], int)
                             or data[key] < (0 if key == "max_failures" else 1)):
@@ -155,20 +157,41 @@ def parse_sweep(data: dict[str, Any], source: str = "<dict>") -> SweepConfig:
     return config
 
 
-def _check_values(grid: dict[str, list[Any]], source: str) -> None:
-    for m in grid["method"]:
+def _check_grid(grid: Any, source: str, where: str) -> None:
+    """A mapping of known axes to non-empty lists of values of the axis's type."""
+    if not isinstance(grid, dict) or not grid:
+        raise SweepConfigError(f"{source}: {where!r} must be a non-empty mapping of axes")
+    bad_axes = sorted(set(grid) - set(AXES))
+    if bad_axes:
+        raise SweepConfigError(f"{source}: unknown {where} axis/axes {bad_axes}; "
+                               f"allowed: {list(AXES)}")
+    for axis, values in grid.items():
+        if not isinstance(values, list) or not values:
+            raise SweepConfigError(f"{source}: {where}.{axis} must be a non-empty list, "
+                                   f"got {values!r}")
+        want = AXIS_TYPES[axis]
+        for v in values:
+            if isinstance(v, bool) or not isinstance(v, want):
+                raise SweepConfigError(f"{source}: {where}.{axis} values must be "
+                                       f"{want.__name__}, got {v!r}")
+    _check_values(grid, source, where)
+
+
+def _check_values(grid: dict[str, list[Any]], source: str, where: str = "grid") -> None:
+    for m in grid.get("method", []):
         if m not in experiment_methods():
-            raise SweepConfigError(f"{source}: grid.method value {m!r} is not one of "
+            raise SweepConfigError(f"{source}: {where}.method value {m!r} is not one of "
                                    f"{experiment_methods()}")
     for v in grid.get("variant", []):
         if v not in ("linear", "nonlinear"):
-            raise SweepConfigError(f"{source}: grid.variant value {v!r} is not linear/nonlinear")
+            raise SweepConfigError(f"{source}: {where}.variant value {v!r} is not "
+                                   "linear/nonlinear")
     for s in grid.get("sign", []):
         if s not in (1, -1):
-            raise SweepConfigError(f"{source}: grid.sign value {s!r} is not +1/-1")
+            raise SweepConfigError(f"{source}: {where}.sign value {s!r} is not +1/-1")
     for n in grid.get("n_predators", []):
         if n < 1:
-            raise SweepConfigError(f"{source}: grid.n_predators value {n!r} must be >= 1")
+            raise SweepConfigError(f"{source}: {where}.n_predators value {n!r} must be >= 1")
 
 
 # env_config keys that the grid axes own (or that the harness fixes: the episodic reward),

@@ -1,0 +1,23 @@
+# The paper's main comparison (Sec. 3.1, Fig. 3) on one 2-CPU machine: CAST against STAS,
+# QMIX, COMA and SQDDPG, with PPO on the true individual rewards (gt, the ceiling) and on the
+# episodic return (episodic, the floor); N=3, classic (linear) and nonlinear MPE, 3 seeds,
+# 500 iterations = 1M env steps per trial (the paper runs 2M: figure3_2m.yaml), greedy
+# evaluation on 30 episodes every 10 iterations, every method at its own defaults. The learned
+# rewards' other sign runs on seed 0 (paper Sec. 2.4: run both signs, keep the better; the
+# report shows the choice). One trial at a time, so that wall times per trial compare.
+#   cast-rllib sweep tune_configs/figure3.yaml    (resume: the same command with --resume)
+name: figure3
+grid:
+  method: [cast, stas, qmix, coma, sqddpg, gt, episodic]
+  n_predators: [3]
+  variant: [linear, nonlinear]
+  seed: [0, 1, 2]
+  sign: [1]
+also:
+  - {method: [cast, stas], seed: [0], sign: [-1]}
+iterations: 500
+checkpoint_every: 25
+max_concurrent: 1
+ppo:                       # the sampling/evaluation keys apply to the baselines too
+  evaluation_interval: 10
+  evaluation_episodes: 30
