@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from cast_rllib.report import summaries as S
+from cast_rllib.report.comparison import comparison, table
 from cast_rllib.report.data import RunData, load_runs, select_runs
 from cast_rllib.report.figures import curves_figure
 from cast_rllib.report.results import export_results, load_results
@@ -56,54 +57,34 @@ METRICS = {"live Spearman": "decomposition/spearman_individual",
 HORIZONS = [500_000, 1_000_000, 2_000_000]
 
 
-def _stats(values: list[float]) -> tuple[float, float]:
-    values = [v for v in values if math.isfinite(v)]
-    return (float(np.mean(values)), float(np.std(values))) if values else (math.nan, math.nan)
-
-
 def _fmt(values: list[float], digits: int = 2) -> str:
-    mean, std = _stats(values)
-    return "—" if not math.isfinite(mean) else f"{mean:.{digits}f} ± {std:.{digits}f}"
-
-
-def _pct(value: float) -> str:
-    return "" if not math.isfinite(value) else f"{100 * value:.0f} %"
+    values = [v for v in values if math.isfinite(v)]
+    return f"{np.mean(values):.{digits}f} ± {np.std(values):.{digits}f}" if values else "—"
 
 
 def tabulate(runs: list[RunData], methods: list[str], variants: list[str],
              horizons: list[int]) -> None:
+    """The comparison (report.comparison: both summaries, ranks, gap closed, wall time) at
+    each horizon the runs reached, with the late fall and the live metrics beside."""
     print(f"\nseeds {sorted({r.seed for r in runs})}")
     for h in horizons:
-        at = [r for r in runs if S.reached(r, h)]
+        at = [r for r in runs if S.reached(r, h) and r.variant in variants]
         if not at:
             continue
         print(f"\n### at {h / 1e6:g}M env steps\n")
-        print("| variant | method | final return | gap closed | mean return | gap closed "
-              "| late fall | " + " | ".join(METRICS) + " | wall s | runs |")
-        print("|" + "---|" * (9 + len(METRICS)))
-        for variant in variants:
-            sel = {m: [r for r in at if r.method == m and r.variant == variant] for m in methods}
-            finals = {m: [S.final_return(r, h) for r in sel[m]] for m in methods}
-            means = {m: [S.mean_return(r, h) for r in sel[m]] for m in methods}
-            base = {k: _stats(v.get("episodic", []))[0] for k, v in (("f", finals),
-                                                                     ("m", means))}
-            top = {k: _stats(v.get("gt", []))[0] for k, v in (("f", finals), ("m", means))}
-            for method in methods:
-                if not sel[method]:
-                    continue
-                gap_f = S.gap_closed(_stats(finals[method])[0], base["f"], top["f"])
-                gap_m = S.gap_closed(_stats(means[method])[0], base["m"], top["m"])
-                falls = [S.late_fall(S.window_means(r, h)) for r in sel[method]]
-                cells = [_fmt([S.last_mean(r, key, h) for r in sel[method]])
-                         for key in METRICS.values()]
-                wall = _fmt([S.last_mean(r, "time_total_s", h, last=1) for r in sel[method]], 0)
-                print(f"| {variant} | {method} | {_fmt(finals[method])} | {_pct(gap_f)} | "
-                      f"{_fmt(means[method])} | {_pct(gap_m)} | {_fmt(falls, 1)} | "
-                      + " | ".join(cells) + f" | {wall} | {len(sel[method])} |")
+        print("| N | variant | method | final return | rank | gap closed | mean return | rank "
+              "| gap closed | late fall | " + " | ".join(METRICS) + " | wall s | runs |")
+        print("|" + "---|" * (12 + len(METRICS)))
+        for row, cells in zip(rows := comparison(at, methods, h), table(rows)):
+            sel = [r for r in at if (r.n_predators, r.variant, r.method) ==
+                   (row.n_predators, row.variant, row.method)]
+            falls = _fmt([S.late_fall(S.window_means(r, h)) for r in sel], 1)
+            live = [_fmt([S.last_mean(r, key, h) for r in sel]) for key in METRICS.values()]
+            print("| " + " | ".join(cells[:10] + [falls] + live + [cells[10], cells[3]]) + " |")
     print("\nper seed, final return at the last horizon reached:")
-    for r in sorted(runs, key=lambda r: (r.variant, r.method, r.seed)):
-        print(f"  {r.variant} {r.method} seed {r.seed}: {S.final_return(r):.2f} "
-              f"(mean {S.mean_return(r):.2f}; 200k windows "
+    for r in sorted(runs, key=lambda r: (r.n_predators, r.variant, r.method, r.seed)):
+        print(f"  N={r.n_predators} {r.variant} {r.method} seed {r.seed}: "
+              f"{S.final_return(r):.2f} (mean {S.mean_return(r):.2f}; 200k windows "
               + " ".join(f"{w:.1f}" for w in S.window_means(r)) + ")")
 
 

@@ -99,6 +99,10 @@ def _submit(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     from cast_rllib.report import build_report
 
+    if args.results:  # committed results: into the store first, as a sweep of their own
+        from cast_rllib.report.results import import_results, load_results
+
+        import_results(load_results(*args.results), args.experiment, args.mlflow_uri)
     summary = build_report(args.experiment, args.out, tracking_uri=args.mlflow_uri,
                            ui_base=args.ui_base)
     print(json.dumps(summary))
@@ -203,6 +207,10 @@ def _add_report(sub) -> None:
     rp.add_argument("--out", required=True, help="folder for the report's files")
     rp.add_argument("--mlflow-uri", default=None,
                     help="tracking URI (default: sqlite file mlflow.db + mlartifacts/ here)")
+    rp.add_argument("--results", nargs="+", default=None, metavar="FILE.json.gz",
+                    help="committed results (benchmarks/learning.py --export) to import into "
+                    "the store as experiment --experiment first, e.g. to rebuild a figure on "
+                    "another machine")
     rp.add_argument("--ui-base", default="http://127.0.0.1:5000",
                     help="MLflow UI address that index.html links runs to (default "
                     "http://127.0.0.1:5000, where `mlflow ui` serves)")

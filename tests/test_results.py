@@ -123,3 +123,73 @@ def test_a_report_of_runs_too_short_to_rank_says_so(tmp_path) -> None:
     page = (tmp_path / "report" / "index.html").read_text()
     assert 'id="note"' in page and 'id="parent-run"' in page
     assert out["report_run_id"] in page
+    # the comparison table, from the numbers the store holds
+    import csv
+
+    with (tmp_path / "report" / "comparison.csv").open() as fh:
+        table = {row["method"]: row for row in csv.DictReader(fh)}
+    finals = {}
+    for trial, axes in tracked.axes.items():  # 3 evaluations: the final is their mean
+        values = [v for _, v in tracked.logged[trial]["eval/episode_return_mean"]]
+        finals.setdefault(axes["method"], []).append(np.mean(values))
+    assert set(table) == set(finals) and "comparison.md" in out["files"]
+    for method, values in finals.items():
+        assert table[method]["final return"] == f"{np.mean(values):.1f} ± {np.std(values):.1f}"
+        assert table[method]["wall s / trial"] == "4"  # time_total_s 4.5 at iteration 3
+    best = max(finals, key=lambda m: np.mean(finals[m]))
+    assert table[best]["rank"] == "1"
+
+
+def test_the_comparison_ranks_both_summaries_and_places_each_method_in_the_gap() -> None:
+    from cast_rllib.report.comparison import comparison, table
+
+    runs = []
+    for method, curves in (("episodic", [[10, 20, 30, 40, 50, 60]] * 2),
+                           ("gt", [[50, 60, 70, 80, 90, 110], [50, 60, 70, 80, 90, 90]]),
+                           ("cast", [[20, 40, 60, 60, 60, 60], [20, 40, 60, 80, 80, 80]])):
+        for seed, values in enumerate(curves):
+            run = _run(values, method=method, seed=seed)
+            iters = run.history[STEPS][0]
+            run.history["time_total_s"] = (iters, iters * (3.0 if method == "cast" else 1.0))
+            runs.append(run)
+    rows = {r.method: r for r in comparison(runs, ["cast", "gt", "episodic"])}
+    # final: the last 5 evaluations; mean: all six
+    assert rows["episodic"].final == (40.0, 0.0) and rows["gt"].final == (80.0, 2.0)
+    assert rows["cast"].final == (62.0, 6.0) and rows["cast"].mean == (55.0, 5.0)
+    assert [rows[m].final_rank for m in ("gt", "cast", "episodic")] == [1, 2, 3]
+    assert rows["cast"].final_gap == pytest.approx((62 - 40) / (80 - 40))
+    assert rows["cast"].mean_gap == pytest.approx((55 - 35) / (rows["gt"].mean[0] - 35))
+    assert rows["gt"].final_gap == 1.0 and rows["episodic"].mean_gap == 0.0
+    assert rows["cast"].wall_seconds == 180.0 and rows["cast"].steps_per_second == pytest.approx(
+        120_000 / 180.0)
+    cells = {c[2]: c for c in table(list(rows.values()))}
+    assert cells["cast"][4] == "62.0 ± 6.0" and cells["cast"][6] == "55 %"
+    assert cells["cast"][10] == "180" and cells["cast"][11] == "667"
+
+
+def test_committed_results_rebuild_the_report_in_a_fresh_store(tmp_path, capsys) -> None:
+    """export -> a file -> `cast-rllib report --results` on another machine (a fresh store):
+    the same comparison table; a second import under the same name is refused."""
+    from cast_rllib.cli import main
+    from cast_rllib.report import build_report
+    from cast_rllib.report.build import REPORT_KEYS
+    from cast_rllib.report.data import load_runs, select_runs
+    from tracked_store import write_store
+
+    tracked = write_store(tmp_path / "store", iterations=4)
+    build_report(tracked.experiment, tmp_path / "here", workdir=tracked.workdir,
+                 log_to_mlflow=False)
+    runs = select_runs(load_runs(tracked.experiment, workdir=tracked.workdir,
+                                 keys=REPORT_KEYS)).runs
+    path = export_results(runs, tmp_path / "results.json.gz", source="smoke")
+    fresh = f"sqlite:///{tmp_path / 'fresh' / 'mlflow.db'}"
+    (tmp_path / "fresh").mkdir()
+    assert main(["report", "--experiment", "rebuilt", "--out", str(tmp_path / "there"),
+                 "--results", str(path), "--mlflow-uri", fresh]) == 0
+    here = (tmp_path / "here" / "comparison.csv").read_text()
+    there = (tmp_path / "there" / "comparison.csv").read_text()
+    assert here == there and len(here.splitlines()) == 1 + len({r.method for r in runs})
+    assert (tmp_path / "there" / "learning_curves.png").exists()
+    assert main(["report", "--experiment", "rebuilt", "--out", str(tmp_path / "again"),
+                 "--results", str(path), "--mlflow-uri", fresh]) == 2
+    assert "already holds trial runs" in capsys.readouterr().err

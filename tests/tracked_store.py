@@ -52,6 +52,7 @@ def write_store(workdir: Path, experiment: str = "smoke", iterations: int = 3,
         for trial in trials:
             axes = trial.config["trial"]
             result = {"training_iteration": it, "env_steps": 2000 * it,
+                      "time_total_s": 1.5 * it,
                       "eval/episode_return_mean": float(rng.normal(-40 + 5 * it, 3)),
                       "train/episode_return_mean": float(rng.normal(-45 + 5 * it, 3)),
                       "decomposition/spearman_individual": float(rng.uniform(0.2, 0.9))}

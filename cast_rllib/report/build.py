@@ -18,13 +18,15 @@ from pathlib import Path
 
 import numpy as np
 
-from cast_rllib.report.data import load_runs, select_runs
+from cast_rllib.report.comparison import HEADER, WALL, comparison, table
+from cast_rllib.report.data import RETURN, SPEARMAN, STEPS, load_runs, select_runs
 from cast_rllib.report.figures import (ABLATION_METHODS, N_VALUES, VARIANTS, causal_figure,
                                        curves_figure, spearman_table)
 from cast_rllib.report.html import DEFAULT_UI_BASE, write_index
 from cast_rllib.report.summaries import choose_signs, final_return, too_short_note
 from cast_rllib.tracking.parent import REPORT_DIR, find_sweep_parent, report_run
 
+REPORT_KEYS = (RETURN, SPEARMAN, STEPS, WALL)  # the metric histories a report reads
 METHOD_ORDER = ("cast", "cast_l", "ca_t", "stas", "qmix", "coma", "sqddpg", "gt", "gt_trans",
                 "gt_team", "gt_rank", "episodic")
 
@@ -47,7 +49,7 @@ def build_report(experiment: str, out_dir: str | Path, tracking_uri: str | None 
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    all_runs = load_runs(experiment, tracking_uri, workdir)
+    all_runs = load_runs(experiment, tracking_uri, workdir, keys=REPORT_KEYS)
     selection = select_runs(all_runs)
     runs, signs = choose_signs(selection.runs)
     methods = _ordered({r.method for r in runs})
@@ -61,6 +63,20 @@ def build_report(experiment: str, out_dir: str | Path, tracking_uri: str | None 
     if len(ablation) >= 2 and any(m.startswith("gt") for m in ablation) and curves_figure(
             runs, ablation, out / "ablation.png", f"{experiment}: ablations (Fig. A2)"):
         files.append("ablation.png")
+
+    comparison_rows = table(comparison(runs, methods))
+    (out / "comparison.md").write_text(
+        f"# Comparison ({experiment})\n\n"
+        "Both summaries of each method's learning curves, mean ± std over seeds (the sign "
+        "search applied): the final return (mean of the last 5 evaluations) and the mean "
+        "return over the run (every evaluation), each method's rank on each (1 = best), the "
+        "share of the episodic -> gt gap it closes, and its wall time per trial and env steps "
+        "per second.\n\n" + _md_table(HEADER, comparison_rows))
+    with open(out / "comparison.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(HEADER)
+        writer.writerows(comparison_rows)
+    files += ["comparison.md", "comparison.csv"]
 
     header, rows = spearman_table(runs, methods)
     (out / "spearman.md").write_text(

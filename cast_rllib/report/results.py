@@ -25,12 +25,20 @@ THIN = 10  # keep every 10th iteration of a per-iteration metric (the evaluation
 SPARSE_KEYS = (RETURN, "eval/episode_return_std", "eval/catches_per_episode")  # kept whole
 
 
-def _thinned(key: str, steps: np.ndarray, values: np.ndarray, thin: int
-             ) -> tuple[list[int], list[float | None]]:
+def _thinned(key: str, steps: np.ndarray, values: np.ndarray, thin: int,
+             evaluated: np.ndarray) -> tuple[list[int], list[float | None]]:
+    """An evaluation metric whole; another metric every ``thin``-th step, at its last step
+    and at every ``evaluated`` step (so that each evaluation keeps its env steps)."""
     keep = np.isfinite(values) if key in SPARSE_KEYS else (steps % thin == 0) | (
-        steps == (steps.max() if steps.size else 0))
+        steps == (steps.max() if steps.size else 0)) | np.isin(steps, evaluated)
     return ([int(s) for s in steps[keep]],
             [None if not math.isfinite(v) else float(f"{v:.6g}") for v in values[keep]])
+
+
+def _evaluated(run: RunData) -> np.ndarray:
+    """The steps at which any evaluation metric of ``run`` has a value."""
+    steps = [s[np.isfinite(v)] for key, (s, v) in run.history.items() if key in SPARSE_KEYS]
+    return np.unique(np.concatenate(steps)) if steps else np.zeros(0, dtype=np.int64)
 
 
 def export_results(runs: Iterable[RunData], path: str | Path, *, source: str = "",
@@ -43,7 +51,8 @@ def export_results(runs: Iterable[RunData], path: str | Path, *, source: str = "
         {"run_id": r.run_id, "method": r.method, "n_predators": r.n_predators,
          "variant": r.variant, "seed": r.seed, "sign": r.sign, "status": r.status,
          "start_time": r.start_time,
-         "history": {key: _thinned(key, *r.history[key], thin) for key in sorted(r.history)}}
+         "history": {key: _thinned(key, *r.history[key], thin, _evaluated(r))
+                     for key in sorted(r.history)}}
         for r in runs]}
     with gzip.open(path, "wt", encoding="utf-8") as fh:
         json.dump(doc, fh, separators=(",", ":"))
@@ -70,3 +79,40 @@ def load_results(*paths: str | Path) -> list[RunData]:
                                              dtype=np.float64))
             runs.append(run)
     return runs
+
+
+def import_results(runs: list[RunData], experiment: str, tracking_uri: str | None = None,
+                   workdir: str | Path = ".") -> int:
+    """Import ``runs`` (from :func:`load_results`) into the MLflow store as a sweep:
+    experiment ``experiment`` with a parent run and one FINISHED trial run per run (tagged
+    with its axes and its original id as ``trial_id``, its histories as metrics), so that
+    ``cast-rllib report`` builds its figures and tables from them. Refuses an experiment that
+    already holds trial runs. Returns the number of runs imported."""
+    from mlflow.entities import Metric
+    from mlflow.tracking import MlflowClient
+
+    from cast_rllib.tracking import TrackingStore, open_sweep_parent
+    from cast_rllib.tracking.metadata import MLFLOW_PARENT_RUN_ID, run_name
+
+    store = TrackingStore.resolve(tracking_uri, workdir)
+    store.check_writable()
+    if store.trial_run_count(experiment):
+        raise ValueError(f"MLflow experiment {experiment!r} in {store.uri} already holds trial "
+                         "runs: import the results under another --experiment name")
+    client = MlflowClient(store.uri)
+    experiment_id = store.experiment_id(client, experiment)
+    parent = open_sweep_parent(client, experiment_id, experiment, {"imported": "true"})
+    for run in runs:
+        axes = {"method": run.method, "n_predators": run.n_predators, "variant": run.variant,
+                "seed": run.seed, "sign": run.sign}
+        created = client.create_run(experiment_id, run_name=run_name(axes), tags={
+            **{k: str(v) for k, v in axes.items()}, "trial_id": run.run_id,
+            "imported": "true", MLFLOW_PARENT_RUN_ID: parent})
+        metrics = [Metric(key, float(value), 0, int(step)) for key, (steps, values)
+                   in run.history.items() for step, value in zip(steps, values)
+                   if math.isfinite(value)]
+        for start in range(0, len(metrics), 1000):  # MLflow's batch limit
+            client.log_batch(created.info.run_id, metrics=metrics[start:start + 1000])
+        client.set_terminated(created.info.run_id, run.status)
+    client.set_terminated(parent, "FINISHED")
+    return len(runs)
