@@ -42,7 +42,7 @@ import numpy as np
 
 from cast_rllib.report import summaries as S
 from cast_rllib.report.comparison import comparison, table
-from cast_rllib.report.data import RunData, load_runs, select_runs
+from cast_rllib.report.data import RETURN, RunData, load_runs, select_runs
 from cast_rllib.report.figures import curves_figure
 from cast_rllib.report.results import export_results, load_results
 from cast_rllib.tune import parse_sweep, run_sweep
@@ -55,6 +55,7 @@ METRICS = {"live Spearman": "decomposition/spearman_individual",
            "catch credit z": "decomposition/catch_credit_z",
            "catch share": "decomposition/catch_share"}
 HORIZONS = [500_000, 1_000_000, 2_000_000]
+CORR = "decomposition/return_corr"
 
 
 def _fmt(values: list[float], digits: int = 2) -> str:
@@ -81,6 +82,17 @@ def tabulate(runs: list[RunData], methods: list[str], variants: list[str],
             falls = _fmt([S.late_fall(S.window_means(r, h)) for r in sel], 1)
             live = [_fmt([S.last_mean(r, key, h) for r in sel]) for key in METRICS.values()]
             print("| " + " | ".join(cells[:10] + [falls] + live + [cells[10], cells[3]]) + " |")
+    learned = [r for r in runs if np.isfinite(S.last_mean(r, CORR))]
+    if learned:  # the late phase: does the policy exploit the learned reward?
+        print("\nlearned rewards, per 400k-step window (mean over seeds): evaluation return / "
+              "correlation of the redistributed episode sum with Q (label-free) / live "
+              "Spearman")
+        for key in sorted({(r.n_predators, r.variant, r.method) for r in learned}):
+            sel = [r for r in learned if (r.n_predators, r.variant, r.method) == key]
+            cols = [np.nanmean([S.window_means(r, width=400_000, key=k) for r in sel], axis=0)
+                    for k in (RETURN, CORR, METRICS["live Spearman"])]
+            print(f"  N={key[0]} {key[1]} {key[2]}: " + "  ".join(
+                f"{a:.1f}/{b:.2f}/{c:.2f}" for a, b, c in zip(*cols)))
     print("\nper seed, final return at the last horizon reached:")
     for r in sorted(runs, key=lambda r: (r.n_predators, r.variant, r.method, r.seed)):
         print(f"  N={r.n_predators} {r.variant} {r.method} seed {r.seed}: "

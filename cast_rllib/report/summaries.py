@@ -74,11 +74,11 @@ def last_mean(run: RunData, key: str, horizon: float | None = None, last: int = 
     return float(y[-last:].mean()) if y.size else math.nan
 
 
-def window_means(run: RunData, horizon: float | None = None,
-                 width: int = WINDOW_STEPS) -> np.ndarray:
-    """Mean evaluation return in each window ``(k * width, (k + 1) * width]`` up to
-    ``horizon`` (NaN for a window without an evaluation)."""
-    x, y = env_steps_of(run, RETURN)
+def window_means(run: RunData, horizon: float | None = None, width: int = WINDOW_STEPS,
+                 key: str = RETURN) -> np.ndarray:
+    """Mean of ``key`` (the evaluation return) in each window ``(k * width, (k + 1) * width]``
+    up to ``horizon`` (NaN for a window without a value)."""
+    x, y = env_steps_of(run, key)
     end = float(horizon if horizon is not None else (x.max() if x.size else 0.0))
     count = int(math.ceil(end / width))
     out = np.full(count, math.nan)
