@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cast_rllib.report.data import RETURN, SPEARMAN, load_runs
+from cast_rllib.report.data import SPEARMAN, load_runs
+from cast_rllib.report.summaries import final_return
 from cast_rllib.tune import run_sweep
 
 
@@ -31,7 +32,7 @@ def tabulate(experiments: list[str], workdir: Path, methods: list[str], variants
     for variant in variants:
         for method in methods:
             sel = [r for r in runs if r.method == method and r.variant == variant]
-            ret = [r.final(RETURN, last=3) for r in sel]
+            ret = [final_return(r, last=3) for r in sel]  # the last 3 evaluations
             rho = [r.final(SPEARMAN, last=3) for r in sel]
             print(f"| {variant} | {method} | {_fmt(ret)} | {_fmt(rho)} | {len(sel)} |")
 
