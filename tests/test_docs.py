@@ -27,7 +27,7 @@ DOCS = re.compile(r"(?<![\w./-])(docs/[\w./-]*\w)")
 # Paths that name something outside this repository on purpose (an installed package's files,
 # a run's outputs, a user's files).
 FOREIGN = ("rllib/", "ray/", "mlflow/", "mpe2/", "torch/", "site-packages/", "reports/",
-           "mlartifacts/", "cast_runs/")
+           "mlartifacts/", "cast_runs/", "STAS/")  # STAS/: the STAS code base's files
 
 
 def _comment_text(path: Path) -> str:
