@@ -81,7 +81,7 @@ def tabulate(runs: list[RunData], methods: list[str], variants: list[str],
                    (row.n_predators, row.variant, row.method)]
             falls = _fmt([S.late_fall(S.window_means(r, h)) for r in sel], 1)
             live = [_fmt([S.last_mean(r, key, h) for r in sel]) for key in METRICS.values()]
-            print("| " + " | ".join(cells[:10] + [falls] + live + [cells[10], cells[3]]) + " |")
+            print("| " + " | ".join(cells[:3] + cells[4:10] + [falls] + live + [cells[10], cells[3]]) + " |")
     learned = [r for r in runs if np.isfinite(S.last_mean(r, CORR))]
     if learned:  # the late phase: does the policy exploit the learned reward?
         print("\nlearned rewards, per 400k-step window (mean over seeds): evaluation return / "
