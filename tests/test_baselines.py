@@ -15,7 +15,8 @@ from cast_rllib.algorithms.registry import build_config
 from cast_rllib.algorithms.team import team_config
 from cast_rllib.algorithms.team.coma import counterfactual_advantage, td_lambda_targets
 from cast_rllib.algorithms.team.qmix import QMixer
-from cast_rllib.algorithms.team.sqddpg import sample_permutations, shapley_values
+from cast_rllib.algorithms.team.sqddpg import (SQDDPGSettings, sample_coalition_masks,
+                                               sample_permutations, shapley_values)
 from cast_rllib.decomposition.stas import coalition_masks
 from two_step_game import TwoStepGame
 from two_step_game import register as register_two_step
@@ -44,9 +45,10 @@ def _tiny(method: str, **settings):
 
 
 # ----------------------------------------------------------------------------- QMIX
-def test_qmix_mixer_is_monotonic_in_every_agent_q() -> None:
+@pytest.mark.parametrize("hyper_layers", [1, 2])
+def test_qmix_mixer_is_monotonic_in_every_agent_q(hyper_layers: int) -> None:
     torch.manual_seed(0)
-    mixer = QMixer(n_agents=4, state_dim=12, embed=8, hyper_hidden=16)
+    mixer = QMixer(n_agents=4, state_dim=12, embed=8, hyper_hidden=16, hyper_layers=hyper_layers)
     q = torch.randn(256, 4, requires_grad=True)
     state = torch.randn(256, 12) * 3
     grad = torch.autograd.grad(mixer(q, state).sum(), q)[0]
@@ -54,13 +56,25 @@ def test_qmix_mixer_is_monotonic_in_every_agent_q() -> None:
     assert (grad >= 0).all() and (grad > 0).any()
 
 
+def _agent_out(module, obs: torch.Tensor) -> torch.Tensor:
+    """The agent network's first-step output for ``obs [B, D]`` (any agent architecture)."""
+    return module.agent_step(module.agent, obs, None)[0]
+
+
 def _greedy_return(module) -> float:
+    """One greedy episode, the module state (GRU, last action) carried as the EnvRunner does."""
     env = TwoStepGame()
     obs, _ = env.reset()
+    n = len(env.possible_agents)
+    state = {k: v.expand(n, -1) for k, v in module.get_initial_state().items()}
     total = 0.0
     for _ in range(2):
         batch = torch.tensor(np.stack([obs[a] for a in env.possible_agents]))
-        actions = module.forward_inference({"obs": batch})["actions"].tolist()
+        if module.is_stateful():
+            out = module.forward_inference({"obs": batch[:, None], "state_in": state})
+            actions, state = out["actions"][:, 0].tolist(), out["state_out"]
+        else:
+            actions = module.forward_inference({"obs": batch})["actions"].tolist()
         obs, rewards, *_ = env.step(dict(zip(env.possible_agents, actions)))
         total += rewards["agent_0"]
     return total
@@ -68,14 +82,17 @@ def _greedy_return(module) -> float:
 
 def test_qmix_reaches_the_two_step_game_optimum() -> None:
     """Uniform exploration (epsilon = 1), as in the QMIX paper's experiment: the greedy joint
-    policy must return the optimum 8 (an additive decomposition gets 7). Calibrated: 4/4
-    seeds reach 8 by iteration 40 and stay there; the test trains 60."""
+    policy must return the optimum 8 (an additive decomposition gets 7). Calibrated with the
+    default GRU + last-action agent and two-layer hypernetworks: 4/4 seeds reach 8 by
+    iteration 33 and stay there; the test trains 60. (The one-layer default learns it more
+    slowly here: 4 seeds settle between iterations 38 and 53, one still flipping to 7.)"""
     config = team_config(
         "qmix", seed=0, env=register_two_step(), env_config={},
         harness={"num_envs_per_env_runner": 16, "evaluation_interval": 0},
         settings={"epsilon_start": 1.0, "epsilon_end": 1.0, "batch_episodes": 32,
                   "learning_starts_episodes": 32, "updates_per_iteration": 10,
-                  "target_update_episodes": 100, "replay_episodes": 500},
+                  "target_update_updates": 40, "replay_episodes": 500,
+                  "hypernet_layers": 2},
         train_batch_size=64)
     algo = config.build_algo()
     try:
@@ -95,7 +112,7 @@ def test_qmix_trains_on_predator_prey_and_restores_exactly(tmp_path) -> None:
             result = algo.train()
         assert math.isfinite(result["eval/episode_return_mean"])
         assert math.isfinite(result["learners"]["shared"]["qmix_td_loss"])
-        before = _module(algo).agent(probe)
+        before = _agent_out(_module(algo), probe)
         replay = len(algo.replay)
         path = algo.save_to_path(str(tmp_path / "ckpt"))
     finally:
@@ -103,20 +120,23 @@ def test_qmix_trains_on_predator_prey_and_restores_exactly(tmp_path) -> None:
     restored = Algorithm.from_checkpoint(path)
     try:
         assert len(restored.replay) == replay == 8
-        torch.testing.assert_close(_module(restored).agent(probe), before, rtol=0, atol=0)
+        torch.testing.assert_close(_agent_out(_module(restored), probe), before, rtol=0, atol=0)
         torch.testing.assert_close(_module(restored).targets["mixer"].hyper_b1.weight,
                                    _module(algo).targets["mixer"].hyper_b1.weight)
         restored.train()
         assert len(restored.replay) == 12
-        assert not torch.equal(_module(restored).agent(probe), before)  # training went on
+        assert not torch.equal(_agent_out(_module(restored), probe), before)  # training went on
     finally:
         restored.stop()
 
 
-def test_qmix_gru_agent_trains() -> None:
-    algo = _tiny("qmix", rnn=True, **SMALL_REPLAY).build_algo()
+@pytest.mark.parametrize("last_action_input", [False, True])
+def test_qmix_mlp_agent_trains(last_action_input: bool) -> None:
+    """The MLP agent; with the last action as input it is stateful (the state carries it)."""
+    algo = _tiny("qmix", rnn=False, last_action_input=last_action_input,
+                 **SMALL_REPLAY).build_algo()
     try:
-        assert _module(algo).is_stateful()
+        assert _module(algo).is_stateful() == last_action_input
         _train_two(algo, "qmix_td_loss")
     finally:
         algo.stop()
@@ -209,14 +229,96 @@ def test_sqddpg_critic_path_recovers_exact_shapley_values() -> None:
         masks = coalition_masks(sample_permutations(2, samples=2))
         q = module.shapley_q(critic, obs, joint, masks)
         torch.testing.assert_close(q, torch.tensor([[[2.0, 3.0]]]))
+        # The same masks per transition ([B, T, K, N, N]) broadcast the same way.
+        torch.testing.assert_close(module.shapley_q(critic, obs, joint, masks[None, None]), q)
+    finally:
+        algo.stop()
+
+
+def test_sqddpg_defaults_are_the_stas_codes() -> None:
+    s = SQDDPGSettings()
+    assert (s.actor_lr, s.critic_lr, s.hidden, s.critic_hidden) == (1e-4, 1e-4, 128, 128)
+    assert (s.coalition_samples, s.entropy_coeff, s.gumbel_temperature) == (2, 1e-3, 0.1)
+    assert (s.replay_episodes, s.batch_episodes) == (600, 10)  # 1.5e4 / 256 transitions
+    assert (s.updates_per_iteration, s.actor_update_every) == (200, 10)  # 200 : 20 per 2000
+    assert (s.target_tau, s.target_update_every) == (0.1, 20)  # every 200 env steps
+    assert (s.grad_clip, s.grad_clip_by, s.relaxation, s.init_std) == (1.0, "value",
+                                                                        "softmax", 0.1)
+
+
+def test_sqddpg_coalitions_are_drawn_per_transition() -> None:
+    gen = torch.Generator().manual_seed(0)
+    masks = sample_coalition_masks((4, 6), n_agents=3, samples=2, generator=gen)
+    assert masks.shape == (4, 6, 2, 3, 3)
+    # Each mask is a permutation's: coalition sizes 1..N, every agent in its own coalition.
+    assert sorted(masks[1, 2, 0].sum(-1).tolist()) == [1, 2, 3]
+    assert bool(masks.diagonal(dim1=-2, dim2=-1).all())
+    # Transitions draw their own orderings (all 6 of 3! appear among 48 draws) ...
+    orders = {tuple(m.sum(-1).tolist()) for m in masks.reshape(-1, 3, 3)}
+    assert len(orders) == 6
+    again = sample_coalition_masks((4, 6), 3, 2, generator=torch.Generator().manual_seed(0))
+    assert torch.equal(masks, again)  # ... reproducibly for a generator
+    assert sample_coalition_masks((4, 6), 2, 2).shape == (2, 2, 2)  # all 2! orderings, shared
+
+
+def _sqddpg(**settings):
+    return team_config("sqddpg", 3, "nonlinear", seed=0, train_batch_size=100,
+                       harness={"num_envs_per_env_runner": 4, "evaluation_interval": 0},
+                       settings={"batch_episodes": 4, "learning_starts_episodes": 1,
+                                 **settings}).build_algo()
+
+
+def test_sqddpg_update_schedule_critic_actor_and_targets() -> None:
+    """20 critic updates in an iteration: 2 actor updates (1 per 10) and one soft target
+    update (tau 0.5) after the 20th."""
+    algo = _sqddpg(updates_per_iteration=20, actor_update_every=10, target_update_every=20,
+                   target_tau=0.5)
+    try:
+        learner, module = algo.learner_group._learner, _module(algo)
+        before = [p.clone() for p in module.targets["critic"].parameters()]
+        algo.train()
+        assert learner.critic_updates == 20
+
+        def adam_steps(name: str) -> set[int]:
+            opt = learner.get_optimizer("shared", name)
+            return {int(opt.state[p]["step"]) for g in opt.param_groups for p in g["params"]}
+
+        assert adam_steps("critic") == {20} and adam_steps("actor") == {2}
+        for p_t, p_0, p in zip(module.targets["critic"].parameters(), before,
+                               module.critic.parameters()):
+            torch.testing.assert_close(p_t, 0.5 * p_0 + 0.5 * p)
+        assert learner.get_state()["sqddpg_critic_updates"] == 20
+    finally:
+        algo.stop()
+
+
+def test_sqddpg_actor_loss_has_the_summed_entropy_bonus_and_clamps_gradients() -> None:
+    algo = _sqddpg()
+    try:
+        learner, module = algo.learner_group._learner, _module(algo)
+        with torch.no_grad():  # a critic that scores 0: the loss is the entropy bonus alone
+            module.critic[-1].weight.zero_()
+            module.critic[-1].bias.zero_()
+        obs = torch.randn(2, 5, 3, module.obs_dim)
+        mask = torch.tensor([[True] * 4, [True, True, False, False]])
+        loss, mean_entropy = learner.actor_loss(module, obs, mask)
+        logits = module.unroll(module.actor, obs[:, :-1])
+        entropy = torch.distributions.Categorical(logits=logits).entropy().mean(-1)  # [B, T]
+        torch.testing.assert_close(loss, -1e-3 * entropy[mask].sum())  # summed over 6 steps
+        torch.testing.assert_close(mean_entropy, entropy[mask].mean())
+        grads = {"a": torch.tensor([3.0, -0.5, -2.0]), "b": None}
+        out = learner.postprocess_gradients_for_module(module_id="shared",
+                                                       module_gradients_dict=grads)
+        assert list(out) == ["a"] and out["a"].tolist() == [1.0, -0.5, -1.0]  # clamp [-1, 1]
     finally:
         algo.stop()
 
 
 def test_sqddpg_trains_on_predator_prey() -> None:
-    algo = _tiny("sqddpg", **SMALL_REPLAY).build_algo()
+    algo = _tiny("sqddpg", **SMALL_REPLAY, actor_update_every=2).build_algo()
     try:
-        _train_two(algo, "sqddpg_critic_loss", "sqddpg_actor_loss")
+        result = _train_two(algo, "sqddpg_critic_loss", "sqddpg_actor_loss", "sqddpg_entropy")
+        assert result["learners"]["shared"]["sqddpg_entropy"] > 0
     finally:
         algo.stop()
 
@@ -229,6 +331,11 @@ def test_sqddpg_trains_on_predator_prey() -> None:
     (lambda: team_config("qmix", harness={"envs": 3}), "envs"),
     (lambda: build_config(3, "linear", "qmix", sign=-1), "sign"),
     (lambda: build_config(3, "linear", "coma", baselines={"qmx": {}}), "qmx"),
+    (lambda: team_config("qmix", settings={"hypernet_layers": 3}), "hypernet_layers"),
+    (lambda: team_config("coma", settings={"target_update_updates": -1}),
+     "target_update_updates"),
+    (lambda: team_config("coma", settings={"grad_clip": 0.0}), "grad_clip"),
+    (lambda: QMixer(3, 9, 8, 16, hyper_layers=0), "hyper_layers"),
 ])
 def test_bad_baseline_config_names_the_problem(call, match) -> None:
     with pytest.raises(ValueError, match=match):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -10,7 +11,7 @@ import torch
 
 from cast_rllib.decomposition import RewardDecomposer, STASConfig, STASModel
 from cast_rllib.decomposition.metrics import return_r2, spearman
-from cast_rllib.decomposition.stas import coalition_masks
+from cast_rllib.decomposition.stas import all_subset_masks, bernoulli_masks, coalition_masks
 from cast_rllib.decomposition.synthetic import synthetic_batch
 from rllib_helpers import tiny_config
 
@@ -23,7 +24,8 @@ def _config(**kw) -> STASConfig:
 
 
 def test_linear_decomposition_recovery() -> None:
-    """Identity mixture; seed 0 reaches Spearman ~0.8 and R^2 ~0.9 after 1200 updates."""
+    """Identity mixture; seed 0 reaches Spearman ~0.91 and R^2 ~0.85 after 1200 updates with
+    the STAS code's dropout 0.5 and Bernoulli coalitions (without them, ~0.8 and ~0.9)."""
     train, _ = synthetic_batch(3000, mixture="identity", seed=0, **SIZES)
     test, truth = synthetic_batch(500, mixture="identity", seed=1, **SIZES)
     model = STASModel(_config())
@@ -32,12 +34,62 @@ def test_linear_decomposition_recovery() -> None:
         model.fit(train, trans_steps=200, batch_size=128)
     r_hat = model.redistribute(test)
     assert spearman(r_hat, truth.individual, test.mask) >= 0.6
-    assert return_r2(r_hat, test.episode_return) >= 0.9
+    assert return_r2(r_hat, test.episode_return) >= 0.75
 
 
 def test_coalition_masks_follow_the_permutation() -> None:
     masks = coalition_masks(torch.tensor([[2, 0, 1]]))[0]  # order: agent 2, then 0, then 1
     assert masks.tolist() == [[True, False, True], [True, True, True], [False, False, True]]
+
+
+def test_bernoulli_masks_hold_each_other_agent_with_probability_half() -> None:
+    masks = bernoulli_masks(4, 2000, torch.Generator().manual_seed(0))
+    assert masks.shape == (2000, 4, 4) and masks.dtype == torch.bool
+    assert bool(masks.diagonal(dim1=-2, dim2=-1).all())  # every agent is in its own coalition
+    off = masks[:, ~torch.eye(4, dtype=torch.bool)].float()  # [K, 12] off-diagonal entries
+    assert abs(float(off.mean()) - 0.5) < 0.02
+    assert float(off.mean(dim=0).sub(0.5).abs().max()) < 0.05  # each entry, independently
+    assert abs(float(torch.corrcoef(off.T)[0, 1:].abs().max())) < 0.08
+    assert torch.equal(masks, bernoulli_masks(4, 2000, torch.Generator().manual_seed(0)))
+
+
+def test_all_subset_masks_give_each_agent_every_coalition_once() -> None:
+    masks = all_subset_masks(3)
+    assert masks.shape == (4, 3, 3)
+    for n in range(3):
+        rows = {tuple(int(m) for m in torch.nonzero(masks[k, n]).flatten()) for k in range(4)}
+        others = [m for m in range(3) if m != n]
+        assert rows == {tuple(sorted({n, *c})) for r in range(3)
+                        for c in itertools.combinations(others, r)}
+    model = STASModel(_config())  # the default (Bernoulli) model infers on these, exactly
+    assert torch.equal(model._eval_masks, masks)
+    assert STASModel(_config(n_agents=7))._eval_masks.shape == (32, 7, 7)  # sampled, seeded
+
+
+def test_dropout_is_on_in_training_and_off_at_inference() -> None:
+    batch, _ = synthetic_batch(40, seed=3, **SIZES)
+    model = STASModel(_config())
+    assert model.config.dropout == 0.5 and model.config.coalitions == "bernoulli"
+    model.fit(batch, trans_steps=2, batch_size=16)
+    inp = model._inputs(batch, np.arange(8))
+    masks = model._eval_masks
+    model.net.train()
+    with torch.no_grad():
+        a, b = (model.net(inp.x, inp.a, inp.m, masks) for _ in range(2))
+    assert not torch.equal(a, b)  # dropout samples in training
+    out = model.redistribute(batch)  # sets eval mode itself
+    assert not model.net.training
+    np.testing.assert_array_equal(out, model.redistribute(batch))
+    with torch.no_grad():
+        c, d = (model.net(inp.x, inp.a, inp.m, masks) for _ in range(2))
+    assert torch.equal(c, d)
+
+
+@pytest.mark.parametrize("key, value", [("coalitions", "shapley"), ("dropout", 1.0),
+                                        ("dropout", -0.1)])
+def test_bad_coalition_or_dropout_settings_raise(key, value) -> None:
+    with pytest.raises(ValueError, match=f"STASConfig.{key}"):
+        _config(**{key: value})
 
 
 def test_deterministic_inference_state_round_trip_and_masking() -> None:
@@ -91,6 +143,8 @@ def test_the_budget_is_fits_and_older_states_load() -> None:
     state["config"].update(sign=-1, batch_size=256, steps=50, val_fraction=0.0,
                            val_max_episodes=None, use_next_obs=False, align_agents=True,
                            obs_norm_eps=1e-4, obs_vector_eps=1e-3)
+    for key in ("coalitions", "dropout"):  # added since: an older state has neither
+        del state["config"][key]
     clone = STASModel(_config(seed=5))
     clone.load_state_dict(state)
     np.testing.assert_array_equal(clone.redistribute(batch), model.redistribute(batch))

@@ -10,24 +10,35 @@ Architecture (per :class:`STASConfig`):
    time-position and agent embedding;
 2. a causal transformer runs over time separately for every (episode, agent), with a causal
    mask and a key-padding mask built per (episode, agent) from the episode's real steps;
-3. a Shapley attention block mixes agents within a step: for a permutation of the agents,
-   agent n attends (single- or multi-head) only to its coalition (the agents before it, and
-   itself); outputs are averaged over permutations -- a Monte-Carlo estimate of the
-   permutation (Shapley) average with ``n_coalitions`` random permutations in training;
+3. a Shapley attention block mixes agents within a step: agent n attends (single-head) only
+   to its coalition (a set of the other agents, and itself) and the outputs are averaged over
+   ``n_coalitions`` sampled coalitions per training step. ``coalitions = "bernoulli"`` (the
+   STAS code, ``STAS/models/reward_model/mard/mard.py:19-24,39-44``): each agent's coalition
+   holds every other agent with probability 0.5, independently (a uniform average over the
+   subsets of the others); ``"permutation"``: the agents before n in a random ordering (the
+   Shapley weighting of coalitions; ours before);
 4. a linear head on ``[shapley output, temporal output, step embedding]`` (a skip connection
    that keeps the step's own input in reach) gives ``r_hat[b, t, n]``.
 
-Inference is deterministic (the reference code samples coalitions there too): the average is
-taken over *all* N! permutations when ``N <= exact_shapley_max_agents`` (the exact Shapley
-weighting of coalitions), otherwise over ``eval_coalitions`` permutations drawn once from a
-fixed seed (``eval_seed``) and reused on every call.
+Dropout (``dropout``, the STAS code's ``emb_dropout`` 0.5, ``mard.py:51,71-72``) is where the
+STAS code applies it, not on the input embedding: the attention weights, the attention output
+and the feed-forward output of every temporal layer and of the Shapley block
+(``STAS/models/reward_model/mard/modules.py:16-18,52-54,81,105-107,136,156,185``).
+
+Inference is deterministic (eval mode: no dropout; the reference code samples coalitions there
+too): with ``N <= exact_shapley_max_agents`` the average is exact, over *all* N! permutations
+or all ``2^(N-1)`` subsets of the others (the expectation over the Bernoulli masks), otherwise
+over ``eval_coalitions`` coalitions drawn once from a fixed seed (``eval_seed``) and reused on
+every call.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import itertools
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -52,6 +63,7 @@ REMOVED: dict[str, tuple[Any, str]] = {
     "val_fraction": (ANY, "it was never read: STAS keeps the last state"),
     "val_max_episodes": (ANY, "it was never read"),
 }
+COALITIONS = ("bernoulli", "permutation")  # STASConfig.coalitions
 
 
 @dataclass
@@ -66,12 +78,16 @@ class STASConfig:
     embed_dim: int = 128
     n_layers: int = 3
     n_heads: int = 4
-    n_coalitions: int = 5  # Monte-Carlo permutations per training step
+    n_coalitions: int = 5  # coalitions per training step (STAS/configs/STAS_MPE.py:62)
+    # Bernoulli(0.5) agent masks (STAS/models/reward_model/mard/mard.py:21-22) or "permutation"
+    # (ours before; a state saved without this key loads with the default).
+    coalitions: str = "bernoulli"
+    dropout: float = 0.5  # STAS code's emb_dropout (mard.py:51,71-72); where: module docstring
     lr: float = 5e-4
     weight_decay: float = 1e-5
     max_len: int = 128  # ours: longest episode supported by the time embedding
-    exact_shapley_max_agents: int = 5  # ours: N! permutations at inference up to this N
-    eval_coalitions: int = 32  # ours: fixed permutations at inference beyond it
+    exact_shapley_max_agents: int = 5  # ours: the exact coalition average at inference to this N
+    eval_coalitions: int = 32  # ours: fixed sampled coalitions at inference beyond it
     eval_seed: int = 12345  # ours
     obs_vectors: tuple[tuple[int, int], ...] = ()  # ours: as CASTConfig.obs_vectors
     stats_episodes: int = 1024  # ours: sets the per-agent offsets; decision "align-agents"
@@ -84,6 +100,11 @@ class STASConfig:
                 raise ValueError(f"STASConfig.{name} must be a positive integer, got {value!r}")
         if self.embed_dim % self.n_heads:
             raise ValueError("STASConfig.embed_dim must be divisible by n_heads")
+        if self.coalitions not in COALITIONS:
+            raise ValueError(f"STASConfig.coalitions must be one of {COALITIONS}, "
+                             f"got {self.coalitions!r}")
+        if isinstance(self.dropout, bool) or not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"STASConfig.dropout must be in [0, 1), got {self.dropout!r}")
         self.obs_vectors = check_obs_vectors(self.obs_vectors, self.obs_dim, "STASConfig")
 
     @classmethod
@@ -102,10 +123,34 @@ class STASConfig:
 
 
 def coalition_masks(perms: torch.Tensor) -> torch.Tensor:
-    """``[K, N, N]`` bool: ``mask[k, n, m]`` = agent m is in agent n's coalition under
-    permutation k (m precedes n, or m == n)."""
-    position = torch.argsort(perms, dim=1)  # position[k, agent]
-    return position[:, None, :] <= position[:, :, None]
+    """``[..., K, N, N]`` bool from orderings ``[..., K, N]``: ``mask[k, n, m]`` = agent m is in
+    agent n's coalition under permutation k (m precedes n, or m == n)."""
+    position = torch.argsort(perms, dim=-1)  # position[..., k, agent]
+    return position[..., None, :] <= position[..., :, None]
+
+
+def bernoulli_masks(n_agents: int, samples: int,
+                    generator: torch.Generator | None = None) -> torch.Tensor:
+    """``[K, N, N]`` bool: every agent's coalition holds each other agent with probability 0.5,
+    independently, and itself (``STAS/models/reward_model/mard/mard.py:19-24``: ``bernoulli(0.5)``
+    on an ``[N, N]`` attention mask, the diagonal set to 1; one mask per sample, shared by the
+    batch)."""
+    draw = torch.rand(samples, n_agents, n_agents, generator=generator) < 0.5
+    return draw | torch.eye(n_agents, dtype=torch.bool)
+
+
+def all_subset_masks(n_agents: int) -> torch.Tensor:
+    """``[2^(N-1), N, N]`` bool: row n of mask k holds agent n and the other agents picked by
+    the bits of k. Agent n's Shapley-block output reads row n only, so the average over these
+    masks is exactly the expectation over :func:`bernoulli_masks` (every subset of the others
+    with weight ``2^-(N-1)``)."""
+    k = 2 ** (n_agents - 1)
+    bits = ((torch.arange(k)[:, None] >> torch.arange(n_agents - 1)) & 1).bool()  # [K, N-1]
+    masks = torch.zeros(k, n_agents, n_agents, dtype=torch.bool)
+    for n in range(n_agents):
+        masks[:, n, [m for m in range(n_agents) if m != n]] = bits
+        masks[:, n, n] = True
+    return masks
 
 
 class STASNetwork(nn.Module):
@@ -115,10 +160,17 @@ class STASNetwork(nn.Module):
         self.inp = nn.Linear(feat_dim + cfg.n_actions, e)
         self.time = nn.Embedding(cfg.max_len, e)
         self.agent = nn.Embedding(cfg.n_agents, e)
-        layer = nn.TransformerEncoderLayer(e, cfg.n_heads, dim_feedforward=2 * e, dropout=0.0,
-                                           batch_first=True)
+        # Dropout on the attention weights, the attention output and the feed-forward output
+        # (dropout1, dropout2); the STAS code has none inside its feed-forward block
+        # (modules.py:178-186), so torch's there (``layer.dropout``) is removed.
+        layer = nn.TransformerEncoderLayer(e, cfg.n_heads, dim_feedforward=2 * e,
+                                           dropout=cfg.dropout, batch_first=True)
+        layer.dropout = nn.Identity()
         self.temporal = nn.TransformerEncoder(layer, cfg.n_layers, enable_nested_tensor=False)
         self.q, self.k, self.v = nn.Linear(e, e), nn.Linear(e, e), nn.Linear(e, e)
+        # The Shapley block's: on its attention weights and on each coalition's output before
+        # the average (modules.py:136,156; mard.py:39-44).
+        self.attn_dropout, self.out_dropout = nn.Dropout(cfg.dropout), nn.Dropout(cfg.dropout)
         self.head = nn.Linear(3 * e, 1)
 
     def forward(self, x: torch.Tensor, a: torch.Tensor, m: torch.Tensor,
@@ -137,7 +189,12 @@ class STASNetwork(nn.Module):
         q, k, v = self.q(h), self.k(h), self.v(h)
         scores = torch.einsum("btne,btme->btnm", q, k) / math.sqrt(h.shape[-1])
         scores = scores[:, :, None].masked_fill(~masks[None, None], float("-inf"))  # [B,T,K,N,N]
-        z = torch.einsum("btknm,btme->btne", torch.softmax(scores, dim=-1), v) / masks.shape[0]
+        weights = torch.softmax(scores, dim=-1)
+        if self.training and self.out_dropout.p > 0:  # each coalition's output dropped apart
+            per = torch.einsum("btknm,btme->btkne", self.attn_dropout(weights), v)
+            z = self.out_dropout(per).mean(dim=2)
+        else:  # the same average without the [B, T, K, N, E] intermediate
+            z = torch.einsum("btknm,btme->btne", weights, v) / masks.shape[0]
         return self.head(torch.cat([z, h, h0], dim=-1)).squeeze(-1)
 
 
@@ -159,14 +216,45 @@ class STASModel(DecomposerBase):
         self._eval_masks = self._inference_masks()
 
     def _inference_masks(self) -> torch.Tensor:
-        n = self.config.n_agents
-        if n <= self.config.exact_shapley_max_agents:
+        """The fixed coalitions of inference: exact up to ``exact_shapley_max_agents``, else
+        ``eval_coalitions`` drawn from ``eval_seed``."""
+        c, n = self.config, self.config.n_agents
+        exact = n <= c.exact_shapley_max_agents
+        if c.coalitions == "bernoulli":
+            return all_subset_masks(n) if exact else bernoulli_masks(
+                n, c.eval_coalitions, torch.Generator().manual_seed(c.eval_seed))
+        if exact:
             perms = torch.tensor(list(itertools.permutations(range(n))), dtype=torch.long)
         else:
-            gen = torch.Generator().manual_seed(self.config.eval_seed)
+            gen = torch.Generator().manual_seed(c.eval_seed)
             perms = torch.stack([torch.randperm(n, generator=gen)
-                                 for _ in range(self.config.eval_coalitions)])
+                                 for _ in range(c.eval_coalitions)])
         return coalition_masks(perms)
+
+    @contextlib.contextmanager
+    def _seeded_dropout(self) -> Iterator[None]:
+        """Dropout draws from torch's global RNG: for a fit it is forked and seeded from the
+        model's own generator, so that a fit is reproducible from the model's state (seed or
+        ``state_dict``) and the caller's RNG is left as it was. Without dropout nothing is
+        drawn (the generator's stream is the one of a model without dropout)."""
+        if self.config.dropout == 0:
+            yield
+            return
+        seed = int(torch.randint(0, 2 ** 62, (1,), generator=self.torch_gen))
+        cuda = self.device.type == "cuda"
+        devices = [self.device.index if self.device.index is not None
+                   else torch.cuda.current_device()] if cuda else []
+        with torch.random.fork_rng(devices=devices):
+            torch.manual_seed(seed)
+            yield
+
+    def _training_masks(self) -> torch.Tensor:
+        """``n_coalitions`` fresh coalitions ``[K, N, N]`` for one training step."""
+        c = self.config
+        if c.coalitions == "bernoulli":
+            return bernoulli_masks(c.n_agents, c.n_coalitions, self.torch_gen)
+        return coalition_masks(torch.stack([torch.randperm(c.n_agents, generator=self.torch_gen)
+                                            for _ in range(c.n_coalitions)]))
 
     def fit(self, batch: TrajectoryBatch, *, trans_steps: int = STEPS, inv_steps: int = 0,
             batch_size: int = BATCH_SIZE) -> dict[str, float]:
@@ -182,17 +270,16 @@ class STASModel(DecomposerBase):
         idx = np.arange(batch.n_episodes)
         self.net.train()
         loss = float("nan")
-        for inp in self._minibatches(batch, idx, steps, batch_size):
-            perms = torch.stack([torch.randperm(self.config.n_agents, generator=self.torch_gen)
-                                 for _ in range(self.config.n_coalitions)])
-            pred = (self.net(inp.x, inp.a, inp.m, coalition_masks(perms).to(self.device))
-                    * inp.m[..., None]).sum(dim=(1, 2))
-            loss_t = ((inp.q - pred) ** 2).mean()
-            self.opt.zero_grad(set_to_none=True)
-            loss_t.backward()
-            self.opt.step()
-            self.updates += 1
-            loss = float(loss_t.detach())
+        with self._seeded_dropout():
+            for inp in self._minibatches(batch, idx, steps, batch_size):
+                pred = (self.net(inp.x, inp.a, inp.m, self._training_masks().to(self.device))
+                        * inp.m[..., None]).sum(dim=(1, 2))
+                loss_t = ((inp.q - pred) ** 2).mean()
+                self.opt.zero_grad(set_to_none=True)
+                loss_t.backward()
+                self.opt.step()
+                self.updates += 1
+                loss = float(loss_t.detach())
         self.net.eval()  # per-agent offsets summing to 0 (decision "align-agents")
         sample = np.sort(self.rng.permutation(batch.n_episodes)[: self.config.stats_episodes])
         masks = self._eval_masks.to(self.device)
@@ -205,6 +292,7 @@ class STASModel(DecomposerBase):
     def individual_rewards(self, batch: TrajectoryBatch) -> np.ndarray:
         """``r_hat [B, T, N]`` in units of Q (deterministic Shapley average)."""
         self._check(batch)
+        self.net.eval()  # no dropout at inference
         scale, base = self._q_scale(), self._step_baseline()
         shift = torch.as_tensor(self.agent_shift, dtype=torch.float32, device=self.device)
         masks = self._eval_masks.to(self.device)

@@ -7,9 +7,10 @@
   checkpointing covers them. EnvRunners only call :meth:`TeamModule.act` on one agent's
   observation at a time (decentralised execution).
 * :class:`TeamTorchLearner` -- a ``TorchLearner`` whose loss reads whole-episode team arrays
-  (:class:`~cast_rllib.algorithms.team.batch.TeamBatch` columns) and which updates the target
-  networks after each gradient step (hard copies every ``target_update_episodes`` or Polyak
-  averaging with ``target_tau``).
+  (:class:`~cast_rllib.algorithms.team.batch.TeamBatch` columns), clips each optimiser's
+  gradient norm to ``grad_clip`` and updates the target networks after each gradient step (hard
+  copies every ``target_update_updates`` gradient updates or ``target_update_episodes``
+  episodes, or Polyak averaging with ``target_tau``).
 * :class:`TeamAlgorithm` -- an ``Algorithm`` whose ``training_step`` samples complete episodes,
   turns them into a team batch and updates the learner on replayed (off-policy) or fresh
   (on-policy) episodes; the replay buffer is part of the algorithm checkpoint.
@@ -50,13 +51,21 @@ class TeamSettings:
 
     n_agents: int = 0  # set from the env by ``team_config``; 0 = not yet known
     hidden: int = 64  # width of the per-agent network (STAS code: RNN 64)
+    # Per-agent network input: the agent's own previous action, one-hot (zeros at t = 0),
+    # beside its observation (pymarl's obs_last_action); carried in the module state.
+    last_action_input: bool = False
+    orthogonal_init: bool = False  # orthogonal weights, zero biases in the per-agent network
     gamma: float = 0.99  # STAS code configs
     # Replay of whole episodes; 0 = on-policy (train on this iteration's episodes only).
     replay_episodes: int = 0
     batch_episodes: int = 128  # episodes per gradient update (STAS code: batch 128)
     learning_starts_episodes: int = 128  # no update before the replay holds this many
     updates_per_iteration: int = 10  # gradient updates per 2000-step iteration (ours)
-    target_update_episodes: int = 200  # hard target copy interval (pymarl / STAS code)
+    target_update_episodes: int = 200  # hard target copy interval in episodes (pymarl)
+    # > 0: hard target copy every this many gradient updates instead (the STAS code counts
+    # train steps); the episode count is read once per iteration, so it copies at most once
+    # per iteration, while this counts every update.
+    target_update_updates: int = 0
     target_tau: float = 0.0  # > 0: Polyak target averaging after every update instead
     grad_clip: float = 10.0  # gradient-norm clip (pymarl)
 
@@ -68,6 +77,11 @@ class TeamSettings:
             raise ValueError(f"gamma must be in [0, 1], got {self.gamma!r}")
         if not 0.0 <= self.target_tau <= 1.0:
             raise ValueError(f"target_tau must be in [0, 1], got {self.target_tau!r}")
+        if int(self.target_update_updates) < 0:
+            raise ValueError("target_update_updates must be >= 0 (0: count episodes), got "
+                             f"{self.target_update_updates!r}")
+        if not self.grad_clip > 0:
+            raise ValueError(f"grad_clip must be > 0, got {self.grad_clip!r}")
 
 
 def mlp(sizes: list[int], activation: type[nn.Module] = nn.ReLU) -> nn.Sequential:
@@ -133,8 +147,9 @@ class TeamModule(TorchRLModule):
         """Optimiser name -> (parameters, learning rate)."""
         raise NotImplementedError
 
-    def act(self, obs: torch.Tensor, explore: bool, t: int, hidden: torch.Tensor | None):
-        """``(actions [B], new hidden or None)`` for single-agent observations ``[B, D]``."""
+    def act(self, obs: torch.Tensor, explore: bool, t: int, state: dict | None):
+        """``(actions [B], new state dict or None)`` for single-agent observations ``[B, D]``
+        (``state``: the module state of :meth:`get_initial_state`, batched; None = initial)."""
         raise NotImplementedError
 
     # --- RLModule API ---------------------------------------------------------------------
@@ -143,10 +158,10 @@ class TeamModule(TorchRLModule):
         with torch.no_grad():
             if not self.is_stateful():
                 return {Columns.ACTIONS: self.act(obs, explore, t, None)[0]}
-            # Stateful modules get a time rank of 1 and the GRU state from the EnvRunner.
-            hidden = batch[Columns.STATE_IN]["h"]
-            actions, hidden = self.act(obs[:, 0], explore, t, hidden)
-            return {Columns.ACTIONS: actions[:, None], Columns.STATE_OUT: {"h": hidden}}
+            # Stateful modules get a time rank of 1 and their state (GRU hidden state, last
+            # action) from the EnvRunner.
+            actions, state = self.act(obs[:, 0], explore, t, batch[Columns.STATE_IN])
+            return {Columns.ACTIONS: actions[:, None], Columns.STATE_OUT: state}
 
     def _forward_inference(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
         return self._act_batch(batch, explore=False, t=0)
@@ -175,11 +190,13 @@ class ActorCriticMixin:
         return {"actor": (list(self.actor.parameters()), s.actor_lr),
                 "critic": (list(self.critic.parameters()), s.critic_lr)}
 
-    def act(self, obs: torch.Tensor, explore: bool, t: int, hidden=None):
-        logits, hidden = self.agent_step(self.actor, obs, hidden)
+    def act(self, obs: torch.Tensor, explore: bool, t: int, state=None):
+        logits, state = self.agent_step(self.actor, obs, state)
         if explore:
-            return torch.distributions.Categorical(logits=logits).sample(), hidden
-        return logits.argmax(dim=-1), hidden
+            actions = torch.distributions.Categorical(logits=logits).sample()
+        else:
+            actions = logits.argmax(dim=-1)
+        return actions, self.with_last_action(state, actions)
 
 
 class TeamTorchLearner(TorchLearner):
@@ -188,6 +205,7 @@ class TeamTorchLearner(TorchLearner):
     def build(self) -> None:
         super().build()
         self._episodes_at_target_update = 0
+        self._updates = 0  # gradient updates so far (``target_update_updates`` counts them)
 
     def configure_optimizers_for_module(self, module_id, config=None) -> None:
         for name, (params, lr) in self.module[module_id].optimizer_groups().items():
@@ -209,9 +227,14 @@ class TeamTorchLearner(TorchLearner):
     def after_gradient_based_update(self, *, timesteps: dict[str, Any]) -> None:
         super().after_gradient_based_update(timesteps=timesteps)
         settings = self.config.team_settings
+        self._updates += 1
         episodes = int(timesteps.get(NUM_EPISODES_LIFETIME, 0) or 0)
         if settings.target_tau > 0:
             tau = settings.target_tau
+        elif settings.target_update_updates > 0:
+            if self._updates % settings.target_update_updates:
+                return
+            tau = 1.0
         elif episodes - self._episodes_at_target_update >= settings.target_update_episodes:
             tau, self._episodes_at_target_update = 1.0, episodes
         else:
@@ -222,16 +245,31 @@ class TeamTorchLearner(TorchLearner):
     def get_state(self, components=None, *, not_components=None, **kwargs) -> dict[str, Any]:
         state = super().get_state(components, not_components=not_components, **kwargs)
         state["episodes_at_target_update"] = self._episodes_at_target_update
+        state["updates"] = self._updates
         return state
 
     def set_state(self, state: dict[str, Any]) -> None:
         super().set_state(state)
         self._episodes_at_target_update = int(state.get("episodes_at_target_update", 0))
+        self._updates = int(state.get("updates", 0))
 
     def postprocess_gradients_for_module(self, *, module_id, config=None, module_gradients_dict):
+        """Scale each optimiser's gradients to a global norm of at most ``grad_clip`` (the
+        STAS code and pymarl clip the actor's and the critic's separately). The dict holds
+        the gradient tensors themselves, so ``clip_grad_norm_`` (which reads ``.grad``)
+        cannot be used on it."""
         clip = self.config.team_settings.grad_clip
-        params = list(module_gradients_dict.values())
-        torch.nn.utils.clip_grad_norm_(params, clip)  # in place on the .grad tensors
+        for _, optimizer in self.get_optimizers_for_module(module_id):
+            grads = [g for g in self.filter_param_dict_for_optimizer(
+                module_gradients_dict, optimizer).values() if g is not None]
+            if not grads:
+                continue
+            norm = torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g)
+                                                         for g in grads]))
+            scale = clip / (norm + 1e-6)
+            if scale < 1.0:
+                for g in grads:
+                    g.mul_(scale)
         return module_gradients_dict
 
 

@@ -8,8 +8,9 @@ uses the counterfactual advantage (COMA Eq. 4)
     A_i(s, a) = Q(s, a) - sum_{a'} pi(a' | o_i) Q(s, (a_{-i}, a')),
 
 which marginalises only agent ``i``'s own action. The critic regresses on TD(lambda) targets
-computed with a target critic. On-policy: each iteration's fresh episodes, split into
-``updates_per_iteration`` chunks.
+computed with a target critic (TD(0) by default, as the STAS code base's COMA). On-policy:
+each iteration's fresh episodes, split into ``updates_per_iteration`` chunks (5 of 16 episodes,
+near the STAS code's one train call per 15 episodes). No entropy term (as the STAS code).
 """
 
 from __future__ import annotations
@@ -27,15 +28,23 @@ from cast_rllib.algorithms.team.recurrent import RecurrentAgentMixin
 
 @dataclass
 class COMASettings(TeamSettings):
-    """COMA hyper-parameters (STAS code: actor 1e-4, critic 1e-3; pymarl's COMA otherwise)."""
+    """COMA hyper-parameters (the STAS code's COMA, ``STAS/configs/COMA_MPE.py`` and
+    ``STAS/models/policy/COMA.py``; pymarl's COMA where it has none)."""
 
-    actor_lr: float = 1e-4
-    critic_lr: float = 1e-3
-    critic_hidden: int = 128  # pymarl COMA critic
-    td_lambda: float = 0.8  # pymarl COMA
+    actor_lr: float = 1e-4  # STAS/configs/COMA_MPE.py:14
+    critic_lr: float = 1e-3  # STAS/configs/COMA_MPE.py:15
+    critic_hidden: int = 64  # STAS/models/policy/COMA.py:60-62 (64-64 critic)
+    # STAS code: TD(0) against the target critic (STAS/models/policy/COMA.py:152-158); pymarl 0.8.
+    td_lambda: float = 0.0
     replay_episodes: int = 0  # on-policy
-    updates_per_iteration: int = 4  # ours: 80 fresh episodes -> 4 updates of 20
-    rnn: bool = False  # GRU actor (as QMIX's agent network)
+    # STAS code: one train call every 15 episodes on those episodes (STAS/configs/COMA_MPE.py:41,
+    # STAS/runners/MPE_runner.py:356-357); 80 fresh episodes per iteration -> 5 updates of 16.
+    updates_per_iteration: int = 5
+    # STAS code: target critic copied every 200 train calls (STAS/configs/COMA_MPE.py:25,
+    # STAS/models/policy/COMA.py:169-173).
+    target_update_updates: int = 200
+    grad_clip: float = 5.0  # STAS/models/policy/COMA.py:141,164 (actor, critic each)
+    rnn: bool = False  # GRU actor (as QMIX's agent network); STAS code: 64-64 MLP actors
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -111,7 +120,7 @@ class COMALearner(TeamTorchLearner):
             next_q = torch.cat([q_target[:, 1:], torch.zeros_like(q_target[:, :1])], dim=1)
             targets = td_lambda_targets(batch["reward"], next_q, mask, s.gamma, s.td_lambda)
         critic_loss = masked_mean((q_taken - targets) ** 2, mask)
-        logits = module.unroll(module.actor, obs[:, :-1])
+        logits = module.unroll(module.actor, obs[:, :-1], actions)
         log_pi = torch.log_softmax(logits, dim=-1)
         advantage = counterfactual_advantage(q.detach(), log_pi.exp().detach(), actions)
         log_pi_taken = log_pi.gather(-1, actions[..., None]).squeeze(-1)
