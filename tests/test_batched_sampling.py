@@ -145,6 +145,60 @@ def test_batched_runner_reproduces_rllib_runner(n_predators, method) -> None:
     assert all(torch.equal(stock[2][k], batched[2][k]) for k in stock[2])
 
 
+def _run_team(batched: bool, method: str, settings: dict):
+    from cast_rllib.algorithms.team import team_config
+
+    harness = {"num_envs_per_env_runner": ENVS, "evaluation_interval": 1,
+               "evaluation_episodes": 10, "batched_sampling": batched}
+    algo = team_config(method, 3, "nonlinear", seed=0, harness=harness, settings=settings,
+                       train_batch_size=25 * ENVS).build_algo()
+    try:
+        assert getattr(algo.env_runner, "batched", False) is batched
+        assert algo.get_module("shared").is_stateful()
+        samples = [algo.env_runner.sample() for _ in range(2)]
+        results = [algo.train() for _ in range(2)]
+        weights = {k: v.detach().clone()
+                   for k, v in algo.get_module("shared").state_dict().items()}
+        return samples, results, weights
+    finally:
+        algo.stop()
+
+
+@pytest.mark.parametrize("method, settings, state_keys", [
+    ("qmix", {}, {"h", "a"}),  # QMIX's defaults: GRU agent with the last action as input
+    ("qmix", {"rnn": False}, {"a"}),  # MLP agent, stateful through the last action only
+    ("coma", {"rnn": True}, {"h"})])
+def test_batched_runner_reproduces_rllib_runner_with_module_state(method, settings,
+                                                                  state_keys) -> None:
+    """Stateful (recurrent) modules: the batched runner carries the module state as RLlib's
+    pipeline does, so both runners sample the same episodes -- the stored ``STATE_OUT`` of
+    every step included -- and train the same weights."""
+    from ray.rllib.core.columns import Columns
+
+    small = {"batch_episodes": 8, "learning_starts_episodes": 8, "updates_per_iteration": 2}
+    settings = {**(small if method == "qmix" else {"updates_per_iteration": 2}), **settings}
+    stock, batched = _run_team(False, method, settings), _run_team(True, method, settings)
+    for calls_a, calls_b in zip(stock[0], batched[0]):
+        assert len(calls_a) == len(calls_b) == ENVS
+        for a, b in zip(calls_a, calls_b):
+            _assert_same_episode(a, b)
+            for sa in b.agent_episodes.values():
+                state = sa.extra_model_outputs[Columns.STATE_OUT].data
+                assert set(state) == state_keys
+                assert all(v.shape[0] == len(sa) for v in state.values())
+    # the states really evolve (a GRU's hidden state, the one-hot last action)
+    state = batched[0][0][0].agent_episodes["predator_0"].extra_model_outputs[
+        Columns.STATE_OUT].data
+    assert all(not np.array_equal(v[0], v[-1]) for v in state.values())
+    for ra, rb in zip(stock[1], batched[1]):
+        for key in ("train/episode_return_mean", "eval/episode_return_mean",
+                    "eval/catches_per_episode"):
+            np.testing.assert_equal(ra[key], rb[key])
+        for key in ("num_env_steps_sampled", "num_episodes", "episode_return_mean"):
+            assert ra["env_runners"][key] == rb["env_runners"][key], key
+    assert all(torch.equal(stock[2][k], batched[2][k]) for k in stock[2])
+
+
 def test_stock_path_where_not_batchable() -> None:
     """Another env, or a prey the batch cannot move, runs RLlib's own sampling."""
     name = register_spread()

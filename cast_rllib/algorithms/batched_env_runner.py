@@ -10,17 +10,23 @@ step. For Predator-Prey this runner instead
 * runs one module forward pass per step over every agent of every env, rows in exactly the
   order RLlib's default env-to-module pipeline builds them, and samples the actions with
   RLlib's own ``GetActions`` piece (so the torch random stream is consumed identically);
+* carries the state of stateful modules (a GRU's hidden state, the last action) in arrays, as
+  RLlib's pipelines do: each episode starts from ``module.get_initial_state()``, the module
+  gets its observations with a time rank of 1 and ``STATE_IN`` (the previous step's
+  ``STATE_OUT``) without one, and every step's ``STATE_OUT`` is stored among the episode's
+  extra model outputs;
 * builds the complete episodes in bulk once they end (:mod:`.bulk_episodes`).
 
 For a fixed seed it returns the same episodes as the stock path -- observations, actions,
-action logits and log-probabilities, rewards, infos, metrics (``tests/test_batched_sampling.py``)
--- including RLlib's reseeding of every sub-env at each complete-episodes ``sample()``. It
-takes this path only where the stock one would do nothing more: complete-episode sampling of
-a batchable Predator-Prey env with RLlib's default env-to-module/module-to-env pipelines, no
-stateful module and no per-step episode callbacks (``on_episode_end`` is called, on the
-finished episode). Anything else -- another env, a custom connector, an RNN module,
-``truncate_episodes``, random actions -- runs the stock ``MultiAgentEnvRunner`` code;
-``self.batched`` says which.
+action logits and log-probabilities, module states, rewards, infos, metrics
+(``tests/test_batched_sampling.py``) -- including RLlib's reseeding of every sub-env at each
+complete-episodes ``sample()``. It takes this path only where the stock one would do nothing
+more: complete-episode sampling of a batchable Predator-Prey env with RLlib's default
+env-to-module/module-to-env pipelines and no per-step episode callbacks (``on_episode_end`` is
+called, on the finished episode); stateful (recurrent) modules included, unless they are
+mixed with stateless ones or their states differ in shape. Anything else -- another env, a
+custom connector, ``truncate_episodes``, random actions -- runs the stock
+``MultiAgentEnvRunner`` code; ``self.batched`` says which.
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ from collections.abc import Sequence
 
 import numpy as np
 import torch
+import tree
 from ray.rllib.callbacks.callbacks import RLlibCallback
 from ray.rllib.connectors.module_to_env import GetActions
 from ray.rllib.core.columns import Columns
@@ -89,7 +96,7 @@ class BatchedMultiAgentEnvRunner(CountingMultiAgentEnvRunner):
                 or tuple(type(c).__name__ for c in self._module_to_env.connectors)
                 != DEFAULT_MODULE_TO_ENV):
             return None
-        if any(m.is_stateful() for m in self.module.values()):
+        if not _states_batchable(list(self.module.values())):
             return None
         for name in PER_STEP_CALLBACKS:
             if getattr(self.config, f"callbacks_{name}", None):
@@ -158,9 +165,10 @@ class BatchedMultiAgentEnvRunner(CountingMultiAgentEnvRunner):
         start = time.perf_counter()
         obs = [batch.reset(seeds)]
         rows = _RowLayout(agent_ids, episodes)
+        states = self._initial_states(rows)  # every episode starts here
         actions, rewards, extras, steps = [], [], [], []
         while True:
-            acts, extra = self._act(rows, obs[-1], explore, env_ts)
+            acts, extra, states = self._act(rows, obs[-1], states, explore, env_ts)
             step = batch.step(acts)
             env_ts += batch.n_envs
             actions.append(acts)
@@ -170,21 +178,50 @@ class BatchedMultiAgentEnvRunner(CountingMultiAgentEnvRunner):
             obs.append(step.obs)
             if step.done:
                 break
-        extra_arrays = {k: np.stack([e[k] for e in extras]) for k in extras[0]}
+        extra_arrays = {k: tree.map_structure(lambda *xs: np.stack(xs), *[e[k] for e in extras])
+                        for k in extras[0]}
         block = EpisodeBlock(agent_ids=agent_ids, obs=np.stack(obs), actions=np.stack(actions),
                              rewards=np.stack(rewards).astype(np.float64),
                              extra_model_outputs=extra_arrays, infos=_infos(steps),
                              terminated=True, start_time=start)
         return block, env_ts
 
-    def _act(self, rows: "_RowLayout", obs: np.ndarray, explore: bool, env_ts: int
-             ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    def _initial_states(self, rows: "_RowLayout") -> dict[str, object]:
+        """Module -> ``STATE_IN`` of its rows at an episode's first step, as RLlib's
+        ``AddStatesFromEpisodesToBatch`` and ``BatchIndividualItems`` build it: the module's
+        initial state (numpy) stacked once per row. Stateless modules have none."""
+        states = {}
+        for mid, idx in rows.by_module.items():
+            module = self.module[mid]
+            if module.is_stateful():
+                initial = convert_to_numpy(module.get_initial_state())
+                states[mid] = tree.map_structure(
+                    lambda s, n=len(idx): np.stack([s] * n), initial)
+        return states
+
+    def _act(self, rows: "_RowLayout", obs: np.ndarray, states: dict[str, object],
+             explore: bool, env_ts: int
+             ) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, object]]:
         """One forward pass over every agent of every env (RLlib's row order), actions
-        sampled by RLlib's ``GetActions``; returns actions ``[B, N]`` and the extra model
-        outputs ``[B, N, ...]`` the stock path stores in the episodes."""
+        sampled by RLlib's ``GetActions``; returns actions ``[B, N]``, the extra model
+        outputs ``[B, N, ...]`` the stock path stores in the episodes (``STATE_OUT`` among
+        them: a dict of arrays) and the next step's ``STATE_IN`` per stateful module.
+
+        A stateful module sees its observations with a time rank of 1 (``[rows, 1, D]``, as
+        ``AddTimeDimToBatchAndZeroPad`` adds it) and ``STATE_IN`` without; the time rank is
+        taken off every output but ``STATE_OUT`` again (``RemoveSingleTsTimeRankFromBatch``).
+        """
         flat = obs.reshape(-1, obs.shape[-1])
-        to_module = {mid: {Columns.OBS: torch.as_tensor(flat[idx], device=self._device)}
-                     for mid, idx in rows.by_module.items()}
+        to_module = {}
+        for mid, idx in rows.by_module.items():
+            module_obs = torch.as_tensor(flat[idx], device=self._device)
+            if mid in states:
+                to_module[mid] = {
+                    Columns.OBS: module_obs[:, None],
+                    Columns.STATE_IN: tree.map_structure(
+                        lambda s: torch.as_tensor(s, device=self._device), states[mid])}
+            else:
+                to_module[mid] = {Columns.OBS: module_obs}
         with self.metrics.log_time(RLMODULE_INFERENCE_TIMER):
             if explore:
                 runners = self.config.num_env_runners or 1
@@ -196,20 +233,31 @@ class BatchedMultiAgentEnvRunner(CountingMultiAgentEnvRunner):
                                    episodes=rows.episodes, explore=explore)
         to_env = convert_to_numpy(to_env)
         n_rows = flat.shape[0]
-        out: dict[str, np.ndarray] = {}
+        out: dict[str, object] = {}
+        next_states: dict[str, object] = {}
         for mid, idx in rows.by_module.items():
             for col, values in to_env[mid].items():
                 if col == Columns.ACTIONS_FOR_ENV:
                     continue
-                values = np.asarray(values)
+                if mid in states:
+                    if col == Columns.STATE_OUT:
+                        next_states[mid] = values
+                    else:
+                        values = tree.map_structure(lambda v: np.squeeze(v, axis=1), values)
+                values = tree.map_structure(np.asarray, values)
                 if col not in out:
-                    out[col] = np.zeros((n_rows,) + values.shape[1:], dtype=values.dtype)
-                out[col][idx] = values
+                    out[col] = tree.map_structure(
+                        lambda v: np.zeros((n_rows,) + v.shape[1:], dtype=v.dtype), values)
+                tree.map_structure(lambda o, v: o.__setitem__(idx, v), out[col], values)
+        for mid in set(states) - set(next_states):
+            # no STATE_OUT stored: RLlib's pipeline feeds the initial state again
+            next_states[mid] = self._initial_states(rows)[mid]
         shape = obs.shape[:2]
         actions = out.pop(Columns.ACTIONS).reshape(shape)
-        extra = {col: v.reshape(shape + v.shape[1:]) for col, v in out.items()}
+        extra = {col: tree.map_structure(lambda v: v.reshape(shape + v.shape[1:]), values)
+                 for col, values in out.items()}
         extra[WEIGHTS_SEQ_NO] = np.full(shape, self._weights_seq_no, dtype=np.int64)
-        return actions, extra
+        return actions, extra, next_states
 
     def _count_round(self, block: EpisodeBlock, episodes: Sequence[MultiAgentEpisode]) -> None:
         """The sampled-step counters of a round, as ``_increase_sampled_metrics`` counts them
@@ -223,6 +271,22 @@ class BatchedMultiAgentEnvRunner(CountingMultiAgentEnvRunner):
                 self._pending_modules[episode.module_for(aid)] += t_len
         self._log_env_steps(metric=self._metrics_num_env_steps_sampled,
                             num_steps=t_len * n_envs)
+
+
+def _states_batchable(modules) -> bool:
+    """All modules stateless, or all stateful with states of one structure, shapes and
+    dtypes: every row's ``STATE_OUT`` then fits one array per state key."""
+    stateful = [m.is_stateful() for m in modules]
+    if not any(stateful):
+        return True
+    if not all(stateful):
+        return False
+    specs = set()
+    for module in modules:
+        state = convert_to_numpy(module.get_initial_state())
+        specs.add(str(tree.map_structure(lambda s: (np.shape(s), np.asarray(s).dtype.str),
+                                         state)))
+    return len(specs) == 1
 
 
 class _RowLayout:

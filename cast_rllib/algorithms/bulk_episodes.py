@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import tree
 from ray.rllib.env.multi_agent_episode import MultiAgentEpisode
 from ray.rllib.env.single_agent_episode import SingleAgentEpisode
 from ray.rllib.env.utils.infinite_lookback_buffer import InfiniteLookbackBuffer
@@ -33,7 +34,8 @@ class EpisodeBlock:
     obs: np.ndarray  # [T + 1, B, N, D]
     actions: np.ndarray  # [T, B, N]
     rewards: np.ndarray  # [T, B, N] float64
-    extra_model_outputs: dict[str, np.ndarray]  # column -> [T, B, N, ...]
+    # column -> [T, B, N, ...], or a dict of such arrays (``STATE_OUT``: a module state)
+    extra_model_outputs: dict[str, Any]
     infos: list[list[list[dict[str, Any]]]]  # [B][N] -> T + 1 info dicts (reset's first)
     terminated: bool
     start_time: float
@@ -50,13 +52,15 @@ def finished_episodes(episodes: Sequence[MultiAgentEpisode], block: EpisodeBlock
 
     Each episode is left as the stock EnvRunner leaves a finished, numpy-ized episode: env
     step and agent step coincide (``env_t_to_agent_t`` = 0..T), observations ``[T + 1, D]``,
-    actions, rewards and every extra model output ``[T, ...]``, infos a list of ``T + 1``
-    dicts, and the start/last-step times set (for ``get_duration_s``).
+    actions, rewards and every extra model output ``[T, ...]`` (a dict of such arrays for a
+    nested one, e.g. a module's ``STATE_OUT``), infos a list of ``T + 1`` dicts, and the
+    start/last-step times set (for ``get_duration_s``).
     """
     count = len(episodes) if count is None else count
     obs, actions = _per_episode(block.obs), _per_episode(block.actions)
     rewards = _per_episode(block.rewards)
-    extras = {k: _per_episode(v) for k, v in block.extra_model_outputs.items()}
+    extras = {k: tree.map_structure(_per_episode, v)
+              for k, v in block.extra_model_outputs.items()}
     t_len = block.actions.shape[0]
     end_time = time.perf_counter()
     out = []
@@ -74,7 +78,7 @@ def finished_episodes(episodes: Sequence[MultiAgentEpisode], block: EpisodeBlock
                 infos=_buffer(block.infos[b][j]),
                 actions=_buffer(actions[b, j], act_space, act_struct),
                 rewards=_buffer(rewards[b, j], _REWARD_SPACE, _REWARD_STRUCT),
-                extra_model_outputs={k: _buffer(v[b, j]) for k, v in extras.items()},
+                extra_model_outputs={k: _buffer(_take(v, b, j)) for k, v in extras.items()},
                 terminated=block.terminated, agent_id=aid,
                 module_id=episode.module_for(aid), multi_agent_episode_id=episode.id_,
                 observation_space=obs_space, action_space=act_space)
@@ -89,6 +93,13 @@ def finished_episodes(episodes: Sequence[MultiAgentEpisode], block: EpisodeBlock
         episode._start_time, episode._last_step_time = block.start_time, end_time
         out.append(episode)
     return out
+
+
+def _take(x, b: int, j: int):
+    """Episode ``b``, agent ``j`` of a ``[B, N, ...]`` array or of a dict of them."""
+    if isinstance(x, np.ndarray):
+        return x[b, j]
+    return tree.map_structure(lambda a: a[b, j], x)
 
 
 def _buffer(data, space=None, struct=None) -> InfiniteLookbackBuffer:
