@@ -111,8 +111,14 @@ METRICS = ("train/episode_return_mean", "eval/episode_return_mean", "eval/catche
 def _run(batched: bool, n_predators: int, method: str):
     algo = tiny_config(method, n_predators=n_predators, variant="nonlinear",
                        ppo={**SMALL, "batched_sampling": batched}).build_algo()
+    return _sample_and_train(algo, batched)
+
+
+def _sample_and_train(algo, batched: bool, stateful: bool = False):
+    """Two samples, two training iterations and the trained weights of ``algo`` (stopped)."""
     try:
         assert getattr(algo.env_runner, "batched", False) is batched
+        assert algo.get_module("shared").is_stateful() is stateful
         samples = [algo.env_runner.sample() for _ in range(2)]
         results = [algo.train() for _ in range(2)]
         weights = {k: v.detach().clone()
@@ -152,16 +158,7 @@ def _run_team(batched: bool, method: str, settings: dict):
                "evaluation_episodes": 10, "batched_sampling": batched}
     algo = team_config(method, 3, "nonlinear", seed=0, harness=harness, settings=settings,
                        train_batch_size=25 * ENVS).build_algo()
-    try:
-        assert getattr(algo.env_runner, "batched", False) is batched
-        assert algo.get_module("shared").is_stateful()
-        samples = [algo.env_runner.sample() for _ in range(2)]
-        results = [algo.train() for _ in range(2)]
-        weights = {k: v.detach().clone()
-                   for k, v in algo.get_module("shared").state_dict().items()}
-        return samples, results, weights
-    finally:
-        algo.stop()
+    return _sample_and_train(algo, batched, stateful=True)
 
 
 @pytest.mark.parametrize("method, settings, state_keys", [
