@@ -241,7 +241,7 @@ def test_sqddpg_defaults_are_the_stas_codes() -> None:
     assert (s.coalition_samples, s.entropy_coeff, s.gumbel_temperature) == (2, 1e-3, 0.1)
     assert (s.replay_episodes, s.batch_episodes) == (600, 10)  # 1.5e4 / 256 transitions
     assert (s.updates_per_iteration, s.actor_update_every) == (200, 10)  # 200 : 20 per 2000
-    assert (s.target_tau, s.target_update_every) == (0.1, 20)  # every 200 env steps
+    assert (s.target_tau, s.target_update_updates) == (0.1, 20)  # every 200 env steps
     assert (s.grad_clip, s.grad_clip_by, s.relaxation, s.init_std) == (1.0, "value",
                                                                         "softmax", 0.1)
 
@@ -271,13 +271,13 @@ def _sqddpg(**settings):
 def test_sqddpg_update_schedule_critic_actor_and_targets() -> None:
     """20 critic updates in an iteration: 2 actor updates (1 per 10) and one soft target
     update (tau 0.5) after the 20th."""
-    algo = _sqddpg(updates_per_iteration=20, actor_update_every=10, target_update_every=20,
+    algo = _sqddpg(updates_per_iteration=20, actor_update_every=10, target_update_updates=20,
                    target_tau=0.5)
     try:
         learner, module = algo.learner_group._learner, _module(algo)
         before = [p.clone() for p in module.targets["critic"].parameters()]
         algo.train()
-        assert learner.critic_updates == 20
+        assert learner._updates == 20
 
         def adam_steps(name: str) -> set[int]:
             opt = learner.get_optimizer("shared", name)
@@ -287,7 +287,7 @@ def test_sqddpg_update_schedule_critic_actor_and_targets() -> None:
         for p_t, p_0, p in zip(module.targets["critic"].parameters(), before,
                                module.critic.parameters()):
             torch.testing.assert_close(p_t, 0.5 * p_0 + 0.5 * p)
-        assert learner.get_state()["sqddpg_critic_updates"] == 20
+        assert learner.get_state()["updates"] == 20
     finally:
         algo.stop()
 

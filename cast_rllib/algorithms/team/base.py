@@ -62,8 +62,8 @@ class TeamSettings:
     learning_starts_episodes: int = 128  # no update before the replay holds this many
     updates_per_iteration: int = 10  # gradient updates per 2000-step iteration (ours)
     target_update_episodes: int = 200  # hard target copy interval in episodes (pymarl)
-    # > 0: hard target copy every this many gradient updates instead (the STAS code counts
-    # train steps); the episode count is read once per iteration, so it copies at most once
+    # > 0: target update every this many gradient updates instead (the STAS code counts
+    # train steps; a hard copy, or Polyak with ``target_tau`` > 0); the episode count is read once per iteration, so it copies at most once
     # per iteration, while this counts every update.
     target_update_updates: int = 0
     target_tau: float = 0.0  # > 0: Polyak target averaging after every update instead
@@ -229,12 +229,12 @@ class TeamTorchLearner(TorchLearner):
         settings = self.config.team_settings
         self._updates += 1
         episodes = int(timesteps.get(NUM_EPISODES_LIFETIME, 0) or 0)
-        if settings.target_tau > 0:
-            tau = settings.target_tau
-        elif settings.target_update_updates > 0:
+        if settings.target_update_updates > 0:  # every n-th update: soft with tau, else hard
             if self._updates % settings.target_update_updates:
                 return
-            tau = 1.0
+            tau = settings.target_tau if settings.target_tau > 0 else 1.0
+        elif settings.target_tau > 0:
+            tau = settings.target_tau
         elif episodes - self._episodes_at_target_update >= settings.target_update_episodes:
             tau, self._episodes_at_target_update = 1.0, episodes
         else:

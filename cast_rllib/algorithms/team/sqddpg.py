@@ -27,7 +27,6 @@ import itertools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import torch
 from torch import nn
@@ -74,14 +73,14 @@ class SQDDPGSettings(TeamSettings):
     actor_update_every: int = 10  # 1 actor update per 10 critic updates (model.py:38-40)
     target_tau: float = 0.1  # target_lr (:30, model.py:22-28)
     # Soft target update every 200 env steps (:33, model.py:51-54) = every 20 critic updates.
-    target_update_every: int = 20
+    target_update_updates: int = 20
     grad_clip: float = 1.0  # STAS/runners/MPE_runner.py:473-475 (grad_clip True, :27)
     grad_clip_by: str = "value"  # "value": elementwise clamp (as there); "norm": the base rule
     rnn: bool = False
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        for name in ("coalition_samples", "actor_update_every", "target_update_every"):
+        for name in ("coalition_samples", "actor_update_every", "target_update_updates"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
         if self.relaxation not in RELAXATIONS:
@@ -186,16 +185,13 @@ def target_actions(logits: torch.Tensor, s: SQDDPGSettings) -> torch.Tensor:
 
 class SQDDPGLearner(TeamTorchLearner):
     """Critic TD(0) on every update; the actor loss joins every ``actor_update_every``-th
-    update; the targets move by ``target_tau`` after every ``target_update_every``-th."""
-
-    def build(self) -> None:
-        super().build()
-        self.critic_updates = 0  # gradient updates so far (each trains the critic)
+    update; the targets move by ``target_tau`` after every ``target_update_updates``-th (the
+    base learner's update counter and target rule)."""
 
     def actor_update_due(self) -> bool:
         """Whether the update now being computed also trains the actor."""
         every = self.config.team_settings.actor_update_every
-        return (self.critic_updates + 1) % every == 0
+        return (self._updates + 1) % every == 0
 
     def team_losses(self, module: SQDDPGModule, batch):
         s = self.config.team_settings
@@ -253,24 +249,6 @@ class SQDDPGLearner(TeamTorchLearner):
         for g in grads.values():
             g.clamp_(-s.grad_clip, s.grad_clip)
         return grads
-
-    def after_gradient_based_update(self, *, timesteps: dict[str, Any]) -> None:
-        # TorchLearner's hook (learning-rate schedules), not TeamTorchLearner's target rule.
-        super(TeamTorchLearner, self).after_gradient_based_update(timesteps=timesteps)
-        s = self.config.team_settings
-        self.critic_updates += 1
-        if self.critic_updates % s.target_update_every == 0:
-            for module_id in self.module.keys():
-                self.module[module_id].update_targets(s.target_tau)
-
-    def get_state(self, components=None, *, not_components=None, **kwargs) -> dict[str, Any]:
-        state = super().get_state(components, not_components=not_components, **kwargs)
-        state["sqddpg_critic_updates"] = self.critic_updates
-        return state
-
-    def set_state(self, state: dict[str, Any]) -> None:
-        super().set_state(state)
-        self.critic_updates = int(state.get("sqddpg_critic_updates", 0))
 
 
 class SQDDPGConfig(TeamAlgorithmConfig):
