@@ -13,8 +13,9 @@ them; then, at each horizon of ``--at`` that the runs reached, per variant and m
 * the live Spearman of the redistributed against the true individual reward, the catch
   attribution (how often a catching predator gets the team's largest redistributed reward;
   chance ~1/3 at N=3), the catch credit (the catcher's reward as a z-score of its own, and the
-  share of its episode reward on catch steps): means of the last 50 iterations, ground truth
-  for the metrics only,
+  share of its episode reward on catch steps): means over the last 100k env steps
+  (every iteration from a store, every 10th from a results file), ground truth for the
+  metrics only,
 * the wall time of a trial to the horizon.
 
 Trials run as Ray schedules them on the machine: a CAST trial takes both CPUs of a 2-CPU
@@ -80,9 +81,9 @@ def tabulate(runs: list[RunData], methods: list[str], variants: list[str],
             sel = [r for r in at if (r.n_predators, r.variant, r.method) ==
                    (row.n_predators, row.variant, row.method)]
             falls = _fmt([S.late_fall(S.window_means(r, h)) for r in sel], 1)
-            live = [_fmt([S.last_mean(r, key, h) for r in sel]) for key in METRICS.values()]
+            live = [_fmt([S.recent_mean(r, key, h) for r in sel]) for key in METRICS.values()]
             print("| " + " | ".join(cells[:3] + cells[4:10] + [falls] + live + [cells[10], cells[3]]) + " |")
-    learned = [r for r in runs if np.isfinite(S.last_mean(r, CORR))]
+    learned = [r for r in runs if np.isfinite(S.recent_mean(r, CORR))]
     if learned:  # the late phase: does the policy exploit the learned reward?
         print("\nlearned rewards, per 400k-step window (mean over seeds): evaluation return / "
               "correlation of the redistributed episode sum with Q (label-free) / live "

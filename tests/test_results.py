@@ -98,6 +98,21 @@ def test_results_round_trip_keeps_evaluations_and_thins_the_rest(tmp_path) -> No
     assert len(two) == 2 * len(runs)
 
 
+def test_a_live_metric_reads_the_same_stretch_of_a_store_and_of_its_results_file(tmp_path) -> None:
+    """The live metrics average the last 100k env steps: every iteration of a store, every
+    10th of its exported file; a count of points (the last 50) would read 500k steps of the
+    file against 100k of the store."""
+    run = _run([1.0] * 50, every=10)  # 500 iterations of 2000 steps; Spearman rises linearly
+    back = load_results(export_results([run], tmp_path / "r.json.gz"))[0]
+    whole, thinned = S.recent_mean(run, SPEARMAN), S.recent_mean(back, SPEARMAN)
+    assert whole == pytest.approx(np.mean(np.arange(450, 501) / 500))  # iterations 450..500
+    assert thinned == pytest.approx(whole, abs=1e-6)  # 450, 460, ..., 500: the same mean
+    assert abs(S.last_mean(back, SPEARMAN) - whole) > 0.1  # the old reading
+    assert S.recent_mean(run, SPEARMAN, horizon=200_000) == pytest.approx(
+        np.mean(np.arange(50, 101) / 500))
+    assert math.isnan(S.recent_mean(run, "missing/metric"))
+
+
 def test_results_of_another_format_are_refused(tmp_path) -> None:
     path = tmp_path / "old.json.gz"
     with gzip.open(path, "wt") as fh:

@@ -18,6 +18,7 @@ from cast_rllib.report.data import RETURN, STEPS, RunData
 
 FINAL_EVALUATIONS = 5
 WINDOW_STEPS = 200_000  # the width of a window of the learning curve (the late-fall check)
+LIVE_STEPS = 100_000  # the span a live metric is averaged over (50 iterations at N=3)
 
 
 def evaluations(run: RunData, key: str = RETURN) -> tuple[np.ndarray, np.ndarray]:
@@ -72,6 +73,20 @@ def last_mean(run: RunData, key: str, horizon: float | None = None, last: int = 
     """Mean of the last ``last`` finite values of ``key`` at or before ``horizon``."""
     y = _upto(run, key, horizon)
     return float(y[-last:].mean()) if y.size else math.nan
+
+
+def recent_mean(run: RunData, key: str, horizon: float | None = None,
+                span: float = LIVE_STEPS) -> float:
+    """Mean of ``key``'s values logged in ``[horizon - span, horizon]`` env steps (``horizon``
+    the run's last step when ``None``). Read over env steps, not a count of points, so that a
+    store (every iteration) and a results file (every 10th) average the same stretch of the
+    run."""
+    x, y = env_steps_of(run, key)
+    if not x.size:
+        return math.nan
+    end = float(x.max() if horizon is None else horizon)
+    sel = (x <= end) & (x >= end - span)
+    return float(y[sel].mean()) if sel.any() else math.nan
 
 
 def window_means(run: RunData, horizon: float | None = None, width: int = WINDOW_STEPS,
