@@ -164,7 +164,8 @@ def _run_team(batched: bool, method: str, settings: dict):
 @pytest.mark.parametrize("method, settings, state_keys", [
     ("qmix", {}, {"h", "a"}),  # QMIX's defaults: GRU agent with the last action as input
     ("qmix", {"rnn": False}, {"a"}),  # MLP agent, stateful through the last action only
-    ("coma", {"rnn": True}, {"h"})])
+    ("coma", {"rnn": True}, {"h"}),
+    ("sqddpg", {"rnn": True, "batch_episodes": 4, "learning_starts_episodes": 4}, {"h"})])
 def test_batched_runner_reproduces_rllib_runner_with_module_state(method, settings,
                                                                   state_keys) -> None:
     """Stateful (recurrent) modules: the batched runner carries the module state as RLlib's
@@ -174,6 +175,8 @@ def test_batched_runner_reproduces_rllib_runner_with_module_state(method, settin
 
     small = {"batch_episodes": 8, "learning_starts_episodes": 8, "updates_per_iteration": 2}
     settings = {**(small if method == "qmix" else {"updates_per_iteration": 2}), **settings}
+    if method == "sqddpg":  # one actor update and one target update within the 2 updates
+        settings.update(actor_update_every=1, target_update_updates=1)
     stock, batched = _run_team(False, method, settings), _run_team(True, method, settings)
     for calls_a, calls_b in zip(stock[0], batched[0]):
         assert len(calls_a) == len(calls_b) == ENVS
@@ -194,6 +197,31 @@ def test_batched_runner_reproduces_rllib_runner_with_module_state(method, settin
         for key in ("num_env_steps_sampled", "num_episodes", "episode_return_mean"):
             assert ra["env_runners"][key] == rb["env_runners"][key], key
     assert all(torch.equal(stock[2][k], batched[2][k]) for k in stock[2])
+
+
+class _Module:
+    def __init__(self, state: dict | None) -> None:
+        self.state = state
+
+    def is_stateful(self) -> bool:
+        return self.state is not None
+
+    def get_initial_state(self) -> dict:
+        return self.state
+
+
+def test_module_states_batch_only_when_every_row_fits_one_array() -> None:
+    """All stateless, or all stateful with one state structure: batched; a mix of stateful
+    and stateless modules, or states of other shapes or dtypes: RLlib's stock path."""
+    from cast_rllib.algorithms.batched_env_runner import _states_batchable
+
+    gru = {"h": np.zeros(64, np.float32)}
+    assert _states_batchable([_Module(None), _Module(None)])
+    assert _states_batchable([_Module(gru), _Module({"h": np.ones(64, np.float32)})])
+    assert not _states_batchable([_Module(gru), _Module(None)])
+    assert not _states_batchable([_Module(gru), _Module({"h": np.zeros(32, np.float32)})])
+    assert not _states_batchable([_Module(gru), _Module({"h": np.zeros(64, np.int64)})])
+    assert not _states_batchable([_Module(gru), _Module({**gru, "a": np.zeros(5)})])
 
 
 def test_stock_path_where_not_batchable() -> None:
