@@ -22,7 +22,7 @@ CLI_PAGE = ROOT / "docs" / "cli.md"
 SOURCE_DIRS = ("cast_rllib", "benchmarks", "tests")
 # A path with a folder and a file ending, e.g. docs/decisions.md or ../shared/notes/x.md.
 PATH = re.compile(r"(?<![\w./\\-])((?:\.\./)*(?:[\w.-]+/)+[\w.-]*\w\.(?:md|py|yaml|yml|sh|toml|"
-                  r"png|json|txt|cfg|csv))(?![\w/])")
+                  r"png|json|txt|cfg|csv)(?:\.gz)?)(?![\w/])")
 DOCS = re.compile(r"(?<![\w./-])(docs/[\w./-]*\w)")
 # Paths that name something outside this repository on purpose (an installed package's files,
 # a run's outputs, a user's files).
