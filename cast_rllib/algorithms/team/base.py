@@ -62,9 +62,9 @@ class TeamSettings:
     learning_starts_episodes: int = 128  # no update before the replay holds this many
     updates_per_iteration: int = 10  # gradient updates per 2000-step iteration (ours)
     target_update_episodes: int = 200  # hard target copy interval in episodes (pymarl)
-    # > 0: target update every this many gradient updates instead (the STAS code counts
-    # train steps; a hard copy, or Polyak with ``target_tau`` > 0); the episode count is read once per iteration, so it copies at most once
-    # per iteration, while this counts every update.
+    # > 0: a target update every this many gradient updates instead (the STAS code counts
+    # train steps): a hard copy, or Polyak with ``target_tau`` > 0. The episode count is read
+    # once per iteration (at most one copy per iteration); this counts every update.
     target_update_updates: int = 0
     target_tau: float = 0.0  # > 0: Polyak target averaging after every update instead
     grad_clip: float = 10.0  # gradient-norm clip (pymarl)
