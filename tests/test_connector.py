@@ -599,12 +599,51 @@ def test_reward_map_is_a_per_agent_monotone_map_refitted_at_each_swap(kind) -> N
     assert piece.n_fits == 2 and piece._map_fits == 2 and piece._reward_map is not fitted
 
 
+def test_reward_map_ramp_blends_the_own_scale_into_the_map() -> None:
+    """reward_map_ramp [1, 3]: iteration 1 the decomposer's own scale, 2 the halfway blend,
+    3 and later the map (decision "reward-map"); the weight is logged and resumes exactly."""
+    from cast_rllib.connectors.reward_redistribution import _apply
+
+    first, module = _episodes(40, seed=0)
+    later, _ = _episodes(20, seed=1)
+    cfg = {"method": "cast", "warmup_episodes": 1, "fit_every": 100, "trans_steps": 3,
+           "inv_steps": 3, "async_fit": False, "fit_batch_size": 16, "reward_map": "r_tilde",
+           "reward_map_episodes": 30, "reward_map_ramp": [1, 3]}
+    piece = RewardRedistribution(config=cfg)
+    weights = []
+    for episodes in (first, copy.deepcopy(later), copy.deepcopy(later), copy.deepcopy(later)):
+        piece(rl_module=module, batch={}, episodes=episodes)
+        weights.append(piece.map_weight)
+        arrays = episodes_to_arrays(episodes)
+        raw = piece.decomposer.redistribute(arrays.batch)
+        got = _agent_rewards(episodes)
+        mapped = (None if piece._reward_map is None
+                  else _apply(piece._reward_map, raw, arrays.batch.mask))
+        want = {0.0: raw, 1.0: mapped}.get(weights[-1])
+        if want is None:
+            want = 0.5 * raw + 0.5 * mapped
+        for j, aid in enumerate(arrays.agent_ids):
+            np.testing.assert_allclose(got[aid], want[..., j][arrays.batch.mask], atol=1e-9)
+    assert weights == [0.0, 0.5, 1.0, 1.0] and piece.n_fits == 1
+    assert not np.allclose(mapped, raw)  # the ramp's ends differ
+    twin = RewardRedistribution(config=cfg)
+    twin.set_state(copy.deepcopy(piece.get_state()))
+    assert twin.map_weight == 1.0 and twin.iteration == 4
+
+
 def test_reward_map_settings_are_checked() -> None:
     from cast_rllib.connectors import RedistributionConfig
 
     for options, match in (({"reward_map": "sigmoid"}, "reward_map must be one of"),
                            ({"method": "stas", "reward_map": "r_tilde"}, "has none"),
-                           ({"reward_map_episodes": 0}, "reward_map_episodes must be >= 1")):
+                           ({"reward_map_episodes": 0}, "reward_map_episodes must be >= 1"),
+                           ({"reward_map": "r_tilde", "reward_map_ramp": [5, 2]},
+                            r"reward_map_ramp must be \[start, end\]"),
+                           ({"reward_map": "r_tilde", "reward_map_ramp": [1, 2, 3]},
+                            "reward_map_ramp must be"),
+                           ({"reward_map_ramp": [0, 10]}, "which is 'none'"),
+                           ({"reward_map": "r_tilde", "reward_map_ramp": "soon"},
+                            "must be a list of integers")):
         with pytest.raises(ValueError, match=match):
             RedistributionConfig.from_dict(options)
     RedistributionConfig.from_dict({"method": "stas", "reward_map": "rank_gauss"})

@@ -68,6 +68,11 @@ class RedistributionConfig:
     # "reward-map".
     reward_map: str = "none"
     reward_map_episodes: int = 2000
+    # A ramp onto reward_map: [start, end] iterations; before start PPO learns from the
+    # decomposer's own scale, after end from reward_map's, in between from the linear blend
+    # (1 - w) * own + w * mapped, w = (iteration - start) / (end - start). None: reward_map
+    # from the first swap on. Decision "reward-map".
+    reward_map_ramp: tuple[int, ...] | None = None
     # CAST's inputs (cast, cast_l, ca_t): the log lengths of the 2-D vectors the env declares
     # in its observations (``observation_vectors()``; Predator-Prey: relative positions and
     # velocities) beside the observation, unless ``decomposer.obs_vectors`` is set; False: the
@@ -122,6 +127,15 @@ class RedistributionConfig:
         if self.reward_map == "r_tilde" and self.method not in ENV_VECTOR_METHODS:
             raise ValueError(f"reward_map='r_tilde' maps onto CAST's Phi_trans output; method "
                              f"{self.method!r} has none (use 'rank_gauss' or 'none')")
+        if self.reward_map_ramp is not None:
+            ramp = tuple(int(v) for v in self.reward_map_ramp)
+            if len(ramp) != 2 or not 0 <= ramp[0] <= ramp[1]:
+                raise ValueError(f"reward_map_ramp must be [start, end] iterations with 0 <= "
+                                 f"start <= end, got {list(self.reward_map_ramp)!r}")
+            if self.reward_map == "none":
+                raise ValueError("reward_map_ramp ramps onto reward_map, which is 'none': set "
+                                 "reward_map ('rank_gauss' or 'r_tilde') or drop the ramp")
+            self.reward_map_ramp = ramp
         if self.fit_device not in FIT_DEVICES:
             raise ValueError(f"fit_device must be one of {FIT_DEVICES}, got {self.fit_device!r}")
         if not 0 <= float(self.async_fit_gpus):

@@ -218,8 +218,8 @@ class RewardRedistribution(ConnectorV2):
         each swap: onto N(0, 1) (``rank_gauss``) or onto the quantiles of each agent's own
         Phi_trans r_tilde (``r_tilde``: the latent's order, the return's magnitudes); decision
         "reward-map"."""
-        kind = self.cfg.reward_map
-        if kind == "none":
+        kind, weight = self.cfg.reward_map, self.map_weight
+        if kind == "none" or weight == 0.0:
             return values
         if self._reward_map is None or self._map_fits != self.n_fits:
             sample = self.buffer.latest(self.cfg.reward_map_episodes)
@@ -228,7 +228,20 @@ class RewardRedistribution(ConnectorV2):
             self._reward_map = RankGauss(values.shape[-1])
             self._reward_map.fit(self.decomposer.redistribute(sample)[sample.mask], onto)
             self._map_fits = self.n_fits
-        return _apply(self._reward_map, values, mask)
+        mapped = _apply(self._reward_map, values, mask)
+        return mapped if weight == 1.0 else (1.0 - weight) * values + weight * mapped
+
+    @property
+    def map_weight(self) -> float:
+        """The weight ``w`` of ``reward_map`` in the policy's reward at this iteration: 1
+        without a ``reward_map_ramp``, else 0 before its start, 1 from its end, linear in
+        between (decision "reward-map")."""
+        if self.cfg.reward_map_ramp is None:
+            return 1.0
+        start, end = self.cfg.reward_map_ramp
+        if self.iteration >= end:
+            return 1.0
+        return 0.0 if self.iteration <= start else (self.iteration - start) / (end - start)
 
     def _log(self, metrics, arrays: EpisodeArrays, new_rewards: np.ndarray | None,
              timing: dict[str, float]) -> None:
@@ -250,6 +263,8 @@ class RewardRedistribution(ConnectorV2):
             values["redistributed_return"] = float(totals.mean() / arrays.batch.n_agents)
             values["return_corr"] = pearson(totals, arrays.batch.episode_return)
         values["ready"] = float(self.ready)
+        if self.cfg.reward_map != "none":
+            values["reward_map_weight"] = self.map_weight
         if self.last_fit:
             values["loss_trans"] = self.last_fit.get("loss_trans", float("nan"))
             values["loss_elbo"] = self.last_fit.get("loss_elbo", float("nan"))
