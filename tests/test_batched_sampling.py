@@ -108,9 +108,10 @@ METRICS = ("train/episode_return_mean", "eval/episode_return_mean", "eval/catche
            "decomposition/spearman_individual")
 
 
-def _run(batched: bool, n_predators: int, method: str):
+def _run(batched: bool, n_predators: int, method: str, reseed: bool = False):
     algo = tiny_config(method, n_predators=n_predators, variant="nonlinear",
-                       ppo={**SMALL, "batched_sampling": batched}).build_algo()
+                       ppo={**SMALL, "batched_sampling": batched,
+                            "reseed_every_sample": reseed}).build_algo()
     return _sample_and_train(algo, batched)
 
 
@@ -128,19 +129,25 @@ def _sample_and_train(algo, batched: bool, stateful: bool = False):
         algo.stop()
 
 
-@pytest.mark.parametrize("n_predators, method", [(3, "gt"), (15, "episodic")])
-def test_batched_runner_reproduces_rllib_runner(n_predators, method) -> None:
+@pytest.mark.parametrize("n_predators, method, reseed", [(3, "gt", False), (3, "gt", True),
+                                                         (15, "episodic", False)])
+def test_batched_runner_reproduces_rllib_runner(n_predators, method, reseed) -> None:
     """Same seed: the stock MultiAgentEnvRunner and the batched runner sample the same
-    episodes (every field), report the same metrics and train the same weights."""
-    stock, batched = _run(False, n_predators, method), _run(True, n_predators, method)
+    episodes (every field), report the same metrics and train the same weights, with either
+    seeding (decision "env-seeding")."""
+    stock = _run(False, n_predators, method, reseed)
+    batched = _run(True, n_predators, method, reseed)
     for calls_a, calls_b in zip(stock[0], batched[0]):
         assert len(calls_a) == len(calls_b) == ENVS
         for a, b in zip(calls_a, calls_b):
             _assert_same_episode(a, b)
-    # RLlib reseeds every sub-env at each complete-episodes sample(): both calls replay
-    # the same initial states (kept as RLlib does it)
-    assert np.array_equal(stock[0][0][0].get_observations(0)["predator_0"],
-                          stock[0][1][0].get_observations(0)["predator_0"])
+    # RLlib 2.61 reseeds every sub-env at each complete-episodes sample(), so both calls
+    # replay the same initial states; by default the second call continues the generators
+    for run in (stock, batched):
+        starts = [np.stack([e.get_observations(0)["predator_0"] for e in call])
+                  for call in run[0]]
+        assert np.array_equal(starts[0], starts[1]) is reseed
+        assert len({row.tobytes() for row in starts[1]}) == ENVS  # every sub-env its own
     for ra, rb in zip(stock[1], batched[1]):
         for key in METRICS:
             np.testing.assert_equal(ra[key], rb[key])

@@ -133,10 +133,13 @@ class BatchedMultiAgentEnvRunner(CountingMultiAgentEnvRunner):
         for round_ in range(-(-num_episodes // n_envs)):
             # As the stock path: the first reset of a call is seeded (sub-env i with seed + i)
             # when the runner needs an initial reset -- which complete-episode sampling sets
-            # again at the end of every call -- and later rounds continue the generators.
+            # again at the end of every call -- and reset_seed allows it (the env's first
+            # reset; decision "env-seeding"); later resets continue the generators.
             seeds = None
-            if round_ == 0 and self._needs_initial_reset and self._seed is not None:
-                seeds = [self._seed + i for i in range(n_envs)]
+            seed = self.reset_seed(self._seed) if round_ == 0 and self._needs_initial_reset \
+                else None
+            if seed is not None:
+                seeds = [seed + i for i in range(n_envs)]
             self._needs_initial_reset = False
             episodes = [self._empty_episode(i) for i in range(n_envs)]
             block, env_ts = self._run_episodes(episodes, seeds, explore, env_ts)

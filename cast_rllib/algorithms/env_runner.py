@@ -7,6 +7,13 @@ sums once per ``sample()`` call, so every metric keeps its value and meaning. It
 torch intra-op threads of its process from ``learner_config_dict["torch_threads"]`` (the
 harness's ``torch_threads``; with ``num_env_runners=0`` and ``num_learners=0`` this is the
 process that samples and learns).
+
+It seeds its envs once: RLlib 2.61 passes the runner's seed to every reset that it counts as
+an initial one, and complete-episode sampling counts the first reset of every ``sample()``
+call as one, so each iteration (and each evaluation) would start its sub-envs from the same
+initial states. Here the first reset of an env seeds it (sub-env ``i`` with ``seed + i``) and
+later ones continue its generator, unless ``learner_config_dict["reseed_every_sample"]`` (the
+harness's ``reseed_every_sample``) asks for RLlib's behaviour; decision "env-seeding".
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ from ray.rllib.utils.metrics import (NUM_AGENT_STEPS_SAMPLED, NUM_AGENT_STEPS_SA
 
 
 TORCH_THREADS_KEY = "torch_threads"  # learner_config_dict key; None: torch's default
+RESEED_KEY = "reseed_every_sample"  # learner_config_dict key; True: RLlib 2.61's seeding
 
 
 class CountingMultiAgentEnvRunner(MultiAgentEnvRunner):
@@ -33,10 +41,29 @@ class CountingMultiAgentEnvRunner(MultiAgentEnvRunner):
         self._pending_episodes = 0
         self._pending_agents: Counter = Counter()
         self._pending_modules: Counter = Counter()
+        self.env_seeded = False  # has the current env had its seeded first reset?
         super().__init__(*args, **kwargs)
         threads = (self.config.learner_config_dict or {}).get(TORCH_THREADS_KEY)
         if threads:
             torch.set_num_threads(int(threads))
+
+    def make_env(self) -> None:
+        self.env_seeded = False  # a new env is seeded at its first reset
+        super().make_env()
+
+    def reset_seed(self, seed: int | None) -> int | None:
+        """The seed for a reset that RLlib would seed with ``seed``: ``seed`` at the env's
+        first reset (or at every one with ``reseed_every_sample``), else None, so that the
+        sub-envs' generators continue (decision "env-seeding")."""
+        if seed is None:
+            return None
+        if self.env_seeded and not (self.config.learner_config_dict or {}).get(RESEED_KEY):
+            return None
+        self.env_seeded = True
+        return seed
+
+    def _try_env_reset(self, *, seed=None, options=None):
+        return super()._try_env_reset(seed=self.reset_seed(seed), options=options)
 
     def _increase_sampled_metrics(self, num_steps, next_obs, episode):
         self._pending_steps += num_steps

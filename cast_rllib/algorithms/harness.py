@@ -11,7 +11,8 @@ from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
 from ray.tune.registry import ENV_CREATOR, _global_registry
 
 from cast_rllib.algorithms.batched_env_runner import BatchedMultiAgentEnvRunner
-from cast_rllib.algorithms.env_runner import TORCH_THREADS_KEY, CountingMultiAgentEnvRunner
+from cast_rllib.algorithms.env_runner import (RESEED_KEY, TORCH_THREADS_KEY,
+                                              CountingMultiAgentEnvRunner)
 from cast_rllib.algorithms.metrics import CASTMetricsCallback
 from cast_rllib.configuration import check_field_types
 from cast_rllib.envs import ENV_NAME, register
@@ -37,6 +38,10 @@ class HarnessSettings:
     # one thread is faster for these small networks and leaves the other core to the
     # background reward-model fit (decision "torch-threads"). None: torch's default.
     torch_threads: int | None = 1
+    # True: RLlib 2.61's seeding, which reseeds every env at each sample() call, so that every
+    # iteration and every evaluation starts from the same initial states. False: each env is
+    # seeded at its first reset and then continues its generator (decision "env-seeding").
+    reseed_every_sample: bool = False
 
     def __post_init__(self) -> None:
         check_field_types(self, "setting")
@@ -98,7 +103,8 @@ def apply_harness(config: AlgorithmConfig, env: str, env_config: dict[str, Any],
         .training(train_batch_size_per_learner=train_batch_size)
         .learners(num_learners=0,
                   learner_config_dict={**config.learner_config_dict,
-                                       TORCH_THREADS_KEY: settings.torch_threads})
+                                       TORCH_THREADS_KEY: settings.torch_threads,
+                                       RESEED_KEY: settings.reseed_every_sample})
         .evaluation(evaluation_interval=settings.evaluation_interval or None,
                     evaluation_duration=settings.evaluation_episodes,
                     evaluation_duration_unit="episodes",
