@@ -14,12 +14,21 @@ call as one, so each iteration (and each evaluation) would start its sub-envs fr
 initial states. Here the first reset of an env seeds it (sub-env ``i`` with ``seed + i``) and
 later ones continue its generator, unless ``learner_config_dict["reseed_every_sample"]`` (the
 harness's ``reseed_every_sample``) asks for RLlib's behaviour; decision "env-seeding".
+
+Its state (``get_state``, so RLlib's checkpoints) adds what RLlib's leaves out and a resumed
+run needs to continue bit for bit: the sub-envs' generators (envs with ``rng_state`` /
+``set_rng_state``, such as Predator-Prey) and, for the training runner of the trainer's own
+process (``num_env_runners=0``, where the learner of ``num_learners=0`` samples and shuffles
+too), the process's torch, numpy and Python generators; decision "exact-resume".
 """
 
 from __future__ import annotations
 
+import random
 from collections import Counter
+from typing import Any
 
+import numpy as np
 import torch
 
 from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
@@ -31,6 +40,7 @@ from ray.rllib.utils.metrics import (NUM_AGENT_STEPS_SAMPLED, NUM_AGENT_STEPS_SA
 
 TORCH_THREADS_KEY = "torch_threads"  # learner_config_dict key; None: torch's default
 RESEED_KEY = "reseed_every_sample"  # learner_config_dict key; True: RLlib 2.61's seeding
+RNG_STATE_KEY = "cast_rng"  # this runner's key in its get_state()
 
 
 class CountingMultiAgentEnvRunner(MultiAgentEnvRunner):
@@ -65,6 +75,52 @@ class CountingMultiAgentEnvRunner(MultiAgentEnvRunner):
     def _try_env_reset(self, *, seed=None, options=None):
         return super()._try_env_reset(seed=self.reset_seed(seed), options=options)
 
+    # ------------------------------------------------------------------ state
+    def get_state(self, components=None, *, not_components=None, **kwargs) -> dict[str, Any]:
+        state = super().get_state(components, not_components=not_components, **kwargs)
+        state[RNG_STATE_KEY] = self.rng_state()
+        return state
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        super().set_state(state)
+        if state.get(RNG_STATE_KEY) is not None:
+            self.set_rng_state(state[RNG_STATE_KEY])
+
+    def _sub_envs(self) -> list[Any] | None:
+        """The sub-envs (their ``par_env`` where they wrap one) if every one keeps its
+        random state (``rng_state``), else None."""
+        subs = [getattr(e.unwrapped, "par_env", e.unwrapped)
+                for e in getattr(self.env, "envs", None) or []]
+        return subs if subs and all(hasattr(e, "rng_state") for e in subs) else None
+
+    def _owns_process(self) -> bool:
+        return not self.config.in_evaluation and not self.worker_index
+
+    def rng_state(self) -> dict[str, Any]:
+        """The random state a resumed run needs (see the module docstring)."""
+        subs = self._sub_envs()
+        process = None
+        if self._owns_process():
+            process = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(),
+                       "python": random.getstate()}
+        return {"in_evaluation": bool(self.config.in_evaluation), "env_seeded": self.env_seeded,
+                "envs": None if subs is None else [e.rng_state() for e in subs],
+                "process": process}
+
+    def set_rng_state(self, state: dict[str, Any]) -> None:
+        if bool(state["in_evaluation"]) != bool(self.config.in_evaluation):
+            return  # another runner's (RLlib's set_state gives an evaluation runner these)
+        subs = self._sub_envs()
+        if state["envs"] is not None and subs is not None and len(subs) == len(state["envs"]):
+            for env, saved in zip(subs, state["envs"]):
+                env.set_rng_state(saved)
+            self.env_seeded = bool(state["env_seeded"])
+        if state["process"] is not None and self._owns_process():
+            torch.set_rng_state(state["process"]["torch"])
+            np.random.set_state(state["process"]["numpy"])
+            random.setstate(state["process"]["python"])
+
+    # ------------------------------------------------------------------ counters
     def _increase_sampled_metrics(self, num_steps, next_obs, episode):
         self._pending_steps += num_steps
         if episode.is_done:

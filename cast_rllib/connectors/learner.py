@@ -11,7 +11,8 @@ see raw episodes (decision "connector-placement"), so this subclass
   batch, ``learner_config_dict["bulk_train_batch"] = False`` keeps the stock pieces);
 * adds the connector's state (decomposer weights, optimisers, normaliser statistics, counters
   and, optionally, the trajectory buffer) to ``get_state``/``set_state``, hence to every
-  algorithm checkpoint.
+  algorithm checkpoint, and PPO's adaptive KL coefficients, which RLlib's state leaves out
+  (so that a restored run continues exactly; decision "exact-resume").
 
 Options come from ``config.learner_config_dict["reward_redistribution"]``.
 """
@@ -30,6 +31,7 @@ from cast_rllib.connectors.train_batch import (REPLACED, CompleteEpisodesToTrain
 
 STATE_KEY = "reward_redistribution"
 BULK_KEY = "bulk_train_batch"
+KL_STATE_KEY = "curr_kl_coeffs"
 
 
 class CASTPPOTorchLearner(PPOTorchLearner):
@@ -62,12 +64,17 @@ class CASTPPOTorchLearner(PPOTorchLearner):
         state = super().get_state(components, not_components=not_components, **kwargs)
         if self._check_component(STATE_KEY, components, not_components):
             state[STATE_KEY] = self.reward_redistribution.get_state()
+        if self._check_component(KL_STATE_KEY, components, not_components):
+            state[KL_STATE_KEY] = {mid: float(coeff) for mid, coeff
+                                   in self.curr_kl_coeffs_per_module.items()}
         return state
 
     def set_state(self, state: dict[str, Any]) -> None:
         super().set_state(state)
         if STATE_KEY in state:
             self.reward_redistribution.set_state(state[STATE_KEY])
+        for mid, coeff in (state.get(KL_STATE_KEY) or {}).items():
+            self.curr_kl_coeffs_per_module[mid].data.fill_(coeff)
 
 
 def _install_bulk_train_batch(pipeline) -> bool:

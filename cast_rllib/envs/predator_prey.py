@@ -31,7 +31,7 @@ from pettingzoo import ParallelEnv
 from cast_rllib.envs.config import PredatorPreyConfig
 from cast_rllib.envs.mixtures import mixing_matrix, transform_a41
 from cast_rllib.envs.physics import N_ACTIONS, World, WorldSpec, predator_prey_truth_mask
-from cast_rllib.envs.prey import make_prey_policy
+from cast_rllib.envs.prey import RandomPrey, make_prey_policy
 
 
 
@@ -209,6 +209,24 @@ class PredatorPreyEnv(ParallelEnv):
             np.concatenate([arrays["predator_vel"], arrays["prey_vel"]]),
             arrays["landmark_pos"],
         )
+
+    # ------------------------------------------------------------- generator
+    def rng_state(self) -> dict[str, Any]:
+        """The env's random state between episodes (its generator, and a random prey's
+        pre-drawn actions), for a checkpoint: ``set_rng_state`` continues from it exactly."""
+        prey = self._prey_actions
+        drawn = ((prey._block.copy(), prey._next, prey._rng is self._rng)
+                 if isinstance(prey, RandomPrey) else None)
+        return {"bit_generator": self._rng.bit_generator.state, "random_prey": drawn}
+
+    def set_rng_state(self, state: dict[str, Any]) -> None:
+        self._rng = np.random.default_rng()
+        self._rng.bit_generator.state = state["bit_generator"]
+        prey = self._prey_actions
+        if isinstance(prey, RandomPrey) and state.get("random_prey") is not None:
+            block, next_, current = state["random_prey"]
+            prey._rng = self._rng if current else None
+            prey._block, prey._next = np.array(block), int(next_)
 
     # ------------------------------------------------------------- episode
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):

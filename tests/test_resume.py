@@ -1,0 +1,60 @@
+"""A run saved and restored goes on bit for bit as the uninterrupted one: the envs' generators
+and the trainer process's RNGs, which RLlib's checkpoints leave out, are in the env runners'
+state (decision "exact-resume")."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from rllib_helpers import tiny_config
+
+FAST_FIT = {"warmup_episodes": 4, "fit_every": 1, "trans_steps": 3, "inv_steps": 3,
+            "fit_batch_size": 16}
+KEYS = ("train/episode_return_mean", "eval/episode_return_mean", "eval/catches_per_episode")
+
+
+def _config(method: str, prey: str):
+    if method == "qmix":
+        from cast_rllib.algorithms.team import team_config
+
+        return team_config("qmix", 3, "nonlinear", seed=3, env_config={"prey_policy": prey},
+                           harness={"num_envs_per_env_runner": 2, "evaluation_interval": 1,
+                                    "evaluation_episodes": 3},
+                           settings={"batch_episodes": 4, "learning_starts_episodes": 4,
+                                     "updates_per_iteration": 2}, train_batch_size=100)
+    return tiny_config(method, variant="nonlinear", seed=3, env_config={"prey_policy": prey},
+                       redistribution=FAST_FIT if method == "cast" else None,
+                       ppo={"evaluation_interval": 1, "evaluation_episodes": 3})
+
+
+def _train(algo, iterations: int):
+    results = [algo.train() for _ in range(iterations)]
+    weights = {k: v.detach().clone() for k, v in algo.get_module("shared").state_dict().items()}
+    return [[r[k] for k in KEYS] for r in results], weights
+
+
+@pytest.mark.parametrize("method, prey", [("gt", "random"), ("cast", "flee"),
+                                          ("qmix", "random")])
+def test_a_restored_run_goes_on_as_the_uninterrupted_one(tmp_path, method, prey) -> None:
+    straight = _config(method, prey).build_algo()
+    try:
+        expected, weights = _train(straight, 4)
+    finally:
+        straight.stop()
+    first = _config(method, prey).build_algo()
+    try:
+        head, _ = _train(first, 2)
+        path = first.save_to_path(str(tmp_path / "ckpt"))
+    finally:
+        first.stop()
+    assert head == expected[:2]
+    resumed = _config(method, prey).build_algo()  # as a Tune trial restores (CASTTrainable)
+    try:
+        resumed.restore_from_path(path)
+        tail, resumed_weights = _train(resumed, 2)
+    finally:
+        resumed.stop()
+    np.testing.assert_equal(tail, expected[2:])
+    assert all(torch.equal(weights[k], resumed_weights[k]) for k in weights)
