@@ -8,11 +8,38 @@ import numpy as np
 import pytest
 import torch
 
+from cast_rllib.envs import PredatorPreyEnv
 from rllib_helpers import tiny_config
 
 FAST_FIT = {"warmup_episodes": 4, "fit_every": 1, "trans_steps": 3, "inv_steps": 3,
             "fit_batch_size": 16}
 KEYS = ("train/episode_return_mean", "eval/episode_return_mean", "eval/catches_per_episode")
+
+
+def test_env_rng_state_continues_the_episodes_exactly() -> None:
+    """``rng_state`` taken between episodes (a random prey's pre-drawn block half used) and
+    loaded into a fresh env: both go on with the same episodes."""
+    def play(env, episodes: int) -> list[np.ndarray]:
+        rng, out = np.random.default_rng(7), []
+        for _ in range(episodes):
+            obs, _ = env.reset()
+            out.append(np.stack(list(obs.values())))
+            for _ in range(env.max_steps):
+                actions = rng.integers(0, 5, size=len(env.possible_agents)).tolist()
+                obs, *_ = env.step(dict(zip(env.possible_agents, actions)))
+                out.append(np.stack(list(obs.values())))
+        return out
+
+    kw = dict(n_predators=3, variant="nonlinear", prey_policy="random")
+    env = PredatorPreyEnv(**kw, seed=5)
+    env.reset(seed=5)
+    play(env, 3)
+    state = env.rng_state()
+    twin = PredatorPreyEnv(**kw, seed=99)
+    twin.set_rng_state(state)
+    np.testing.assert_array_equal(np.stack(play(env, 2)), np.stack(play(twin, 2)))
+    other = PredatorPreyEnv(**kw, seed=99)  # without the state: other episodes
+    assert not np.array_equal(np.stack(play(other, 1)), np.stack(play(env, 1)))
 
 
 def _config(method: str, prey: str):
