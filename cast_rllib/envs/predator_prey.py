@@ -215,18 +215,14 @@ class PredatorPreyEnv(ParallelEnv):
         """The env's random state between episodes (its generator, and a random prey's
         pre-drawn actions), for a checkpoint: ``set_rng_state`` continues from it exactly."""
         prey = self._prey_actions
-        drawn = ((prey._block.copy(), prey._next, prey._rng is self._rng)
-                 if isinstance(prey, RandomPrey) else None)
+        drawn = prey.state(self._rng) if isinstance(prey, RandomPrey) else None
         return {"bit_generator": self._rng.bit_generator.state, "random_prey": drawn}
 
     def set_rng_state(self, state: dict[str, Any]) -> None:
         self._rng = np.random.default_rng()
         self._rng.bit_generator.state = state["bit_generator"]
-        prey = self._prey_actions
-        if isinstance(prey, RandomPrey) and state.get("random_prey") is not None:
-            block, next_, current = state["random_prey"]
-            prey._rng = self._rng if current else None
-            prey._block, prey._next = np.array(block), int(next_)
+        if isinstance(self._prey_actions, RandomPrey) and state.get("random_prey") is not None:
+            self._prey_actions.load_state(state["random_prey"], self._rng)
 
     # ------------------------------------------------------------- episode
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):

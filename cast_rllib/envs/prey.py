@@ -86,6 +86,18 @@ class RandomPrey:
         self._next += 1
         return self._block[self._next - 1]
 
+    def state(self, rng: np.random.Generator) -> tuple[np.ndarray, int, bool]:
+        """The pre-drawn block, how much of it is used, and whether it came from ``rng`` (the
+        env's current generator): what ``load_state`` needs to go on exactly."""
+        return self._block.copy(), self._next, self._rng is rng
+
+    def load_state(self, state: tuple[np.ndarray, int, bool], rng: np.random.Generator) -> None:
+        """Continue from ``state`` with ``rng`` as the env's generator; a block from another
+        generator is replaced at the next call, as it would have been."""
+        block, used, current = state
+        self._rng = rng if current else None
+        self._block, self._next = np.array(block), int(used)
+
 
 def make_prey_policy(
     spec: str | Callable[[np.ndarray], Any], rng_getter: Callable[[], np.random.Generator]
