@@ -85,3 +85,29 @@ def test_a_restored_run_goes_on_as_the_uninterrupted_one(tmp_path, method, prey)
         resumed.stop()
     np.testing.assert_equal(tail, expected[2:])
     assert all(torch.equal(weights[k], resumed_weights[k]) for k in weights)
+
+
+@pytest.mark.parametrize("method", ["gt", "qmix"])
+def test_a_state_set_in_memory_goes_on_as_the_uninterrupted_one(method) -> None:
+    """``algo.set_state(other.get_state())`` (no files) goes on as a restore from files: RLlib's
+    ``Algorithm.set_state`` hands the evaluation runner the training runner's state (gt's
+    evaluation returns differ) and resets the runner's env-step count (QMIX's epsilon)."""
+    straight = _config(method, "random").build_algo()
+    try:
+        expected, weights = _train(straight, 4)
+    finally:
+        straight.stop()
+    first = _config(method, "random").build_algo()
+    try:
+        _train(first, 2)
+        state = first.get_state()
+    finally:
+        first.stop()
+    resumed = _config(method, "random").build_algo()
+    try:
+        resumed.set_state(state)
+        tail, resumed_weights = _train(resumed, 2)
+    finally:
+        resumed.stop()
+    np.testing.assert_equal(tail, expected[2:])
+    assert all(torch.equal(weights[k], resumed_weights[k]) for k in weights)

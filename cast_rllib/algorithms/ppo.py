@@ -20,6 +20,7 @@ from ray.tune.execution.placement_groups import PlacementGroupFactory
 from cast_rllib.algorithms.harness import (SHARED_MODULE, HarnessSettings, apply_harness,
                                           apply_overrides, env_observation_vectors,
                                           resolve_env)
+from cast_rllib.algorithms.set_state import ExactSetStateMixin
 from cast_rllib.configuration import check_keys
 from cast_rllib.connectors import CASTPPOTorchLearner, RedistributionConfig
 from cast_rllib.connectors.config import fit_worker_bundle
@@ -45,7 +46,7 @@ class PPOSettings(HarnessSettings):
     hidden: tuple[int, ...] = (64, 64)  # Table A2: policy/critic FC64-FC64
 
 
-class CASTPPO(PPO):
+class CASTPPO(ExactSetStateMixin, PPO):
     """RLlib's PPO whose resource request also holds the CPU of the background reward-model
     fit (a Tune trial of it reserves that bundle; ``RedistributionConfig.async_fit``), and
     which starts a local Ray the project's way (token auth, decision "local-ray-auth")

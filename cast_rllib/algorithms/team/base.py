@@ -40,6 +40,7 @@ from ray.rllib.utils.metrics import (ENV_RUNNER_RESULTS, LEARNER_RESULTS, NUM_EP
 
 from cast_rllib.algorithms.team.batch import TEAM_COLUMNS, EpisodeReplay, TeamBatch, \
     team_batch_from_episodes
+from cast_rllib.algorithms.set_state import ExactSetStateMixin
 from cast_rllib.configuration import check_keys
 
 REPLAY_STATE_KEY = "team_replay"
@@ -300,7 +301,7 @@ class TeamAlgorithmConfig(AlgorithmConfig):
         return self.learner_class
 
 
-class TeamAlgorithm(Algorithm):
+class TeamAlgorithm(ExactSetStateMixin, Algorithm):
     """Sample complete episodes -> team batch -> learner updates -> sync weights.
 
     A subclass names its ``config_class``; that config then builds this algorithm.
