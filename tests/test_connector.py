@@ -452,6 +452,23 @@ def test_the_connector_owns_the_fit_budget(method: str, inv: int) -> None:
             RedistributionConfig(method=method, decomposer={key: 1})
 
 
+@pytest.mark.parametrize("method, options, match", [
+    ("cast", {"nope": 1}, r"unknown CASTConfig key\(s\) \['nope'\]"),
+    ("cast", {"reward_network": "phi_g"}, "CASTConfig.reward_network must be"),
+    ("cast_l", {"lr_trans": -1.0}, "CASTConfig.lr_trans must be"),
+    ("stas", {"reward_network": "phi_enc"}, r"unknown STASConfig key\(s\)")])
+def test_decomposer_options_are_checked_when_the_config_is_made(method, options, match) -> None:
+    """A bad decomposer option raises when the config is built, before any Ray process (the
+    dims come later); a good one, and any for a method without a decomposer, pass."""
+    from cast_rllib.connectors import RedistributionConfig
+
+    with pytest.raises(ValueError, match=match):
+        RedistributionConfig(method=method, decomposer=options)
+    RedistributionConfig(method="cast", decomposer={"reward_network": "phi_enc",
+                                                    "obs_vectors": [[0, 40]]})
+    RedistributionConfig(method="gt", decomposer={"nope": 1})
+
+
 def test_cast_reads_the_vectors_the_env_declares_unless_told_otherwise() -> None:
     """CAST's methods add the env's observation vectors (``observation_vectors()``) to the
     decomposer's inputs by default; STAS, an env without the hook, explicit ``obs_vectors``

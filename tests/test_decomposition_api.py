@@ -80,15 +80,14 @@ def test_state_round_trip_and_continued_training() -> None:
 OLD_FIELDS = {"sign": -1, "batch_size": 64, "trans_steps": 50, "inv_steps": 60,
               "use_next_obs": False, "trans_zero_init": True, "rt_normalisation": "rank_gauss",
               "rt_warmup_inv_updates": 500, "orient_latent": True, "orient_reference": "r_tilde",
-              "align_agents": True, "reward_network": "phi_f", "val_max_episodes": None,
+              "align_agents": True, "val_max_episodes": None,
               "leaky_relu_slope": 0.01, "mask_init_logit": 2.0, "decoder_logvar_init": -2.0,
               "min_logvar": -7.0, "max_logvar": 5.0, "obs_norm_eps": 1e-4,
               "obs_vector_eps": 1e-3, "rt_knots": 201}
 
 
 @pytest.mark.parametrize("changed", [("orient_reference", "decoder"), ("min_logvar", -5.0),
-                                     ("rt_normalisation", "standardise"),
-                                     ("reward_network", "phi_enc")])
+                                     ("rt_normalisation", "standardise")])
 def test_older_states_load_through_the_migration(changed) -> None:
     """A state saved with the fields that CASTConfig no longer has loads where each holds the
     value now fixed (the budget and the sign never took effect: any value); another value
@@ -239,6 +238,16 @@ def test_redistribute_reads_the_priors_standardised_latent_mean() -> None:
     np.testing.assert_allclose(r_f.reshape(-1, 3).std(0), 1.0, atol=0.2)
 
 
+def test_reward_network_phi_enc_redistributes_the_encoders_latent_mean() -> None:
+    """``reward_network="phi_enc"``: the same fit redistributes the encoder's posterior mean."""
+    batch, _ = _small()
+    model = _model(seed=2, reward_network="phi_enc")
+    model.fit(batch, trans_steps=15, inv_steps=15, batch_size=32)
+    np.testing.assert_array_equal(model.redistribute(batch), model.individual_rewards(batch))
+    assert not np.allclose(model.redistribute(batch),
+                           model.individual_rewards(batch, "phi_f"), atol=1e-3)
+
+
 @pytest.mark.parametrize("kw, match", [({"n_agents": 0}, "n_agents"),
                                        ({"select_every": -1}, "select_every"),
                                        ({"val_fraction": 0.7}, "val_fraction"),
@@ -249,6 +258,7 @@ def test_redistribute_reads_the_priors_standardised_latent_mean() -> None:
                                        ({"inv_restarts": 2, "val_fraction": 0.0},
                                         "inv_restarts"),
                                        ({"mask_threshold": 2}, "mask_threshold"),
+                                       ({"reward_network": "phi_g"}, "reward_network"),
                                        ({"sparsity_lambda": -5}, "sparsity_lambda"),
                                        ({"mask_lr": float("inf")}, "mask_lr"),
                                        ({"lr_trans": float("inf")}, "lr_trans"),

@@ -12,7 +12,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from cast_rllib.configuration import check_field_types, check_keys
-from cast_rllib.connectors.methods import ENV_VECTOR_METHODS, LEARNED, check_method
+from cast_rllib.connectors.methods import (ENV_VECTOR_METHODS, LEARNED, check_decomposer_options,
+                                        check_method)
 
 # decomposer options that are this config's (the fit budget, the sign) -> its key
 OWNED_KEYS = {"batch_size": "fit_batch_size", "trans_steps": "trans_steps",
@@ -116,6 +117,7 @@ class RedistributionConfig:
                 f"reward-redistribution key 'decomposer' sets {key!r}, which this config owns: "
                 f"set the reward-redistribution key {OWNED_KEYS[key]!r} instead" for key in owned))
         check_method(self.method)
+        check_decomposer_options(self.method, self.decomposer)
         if self.sign not in (1, -1):
             raise ValueError(f"sign must be +1 or -1, got {self.sign!r}")
         if int(self.fit_batch_size) < 1:

@@ -12,8 +12,8 @@ return Q alone (Algorithm 1, lines 7-18):
    with a reparameterised (sampled) latent.
 
 The reward used for policy learning is the prior's mean ``phi_f(C^n * o_t^n, a_t^n)`` (decision
-"reward-network"); ``individual_rewards(batch, "phi_enc")`` gives the encoder's posterior mean,
-the paper's choice (Sec. 2.3: "the prediction of r_t^n from phi_enc is more informative").
+"reward-network"; ``reward_network="phi_enc"`` reads the encoder instead);
+``individual_rewards(batch, "phi_enc")`` gives the encoder's posterior mean, the paper's choice (Sec. 2.3: "the prediction of r_t^n from phi_enc is more informative").
 Either is identifiable up to a monotone transform (Prop. 2.1).
 
 Numerics (ours): observations are standardised with running statistics; ``L_trans`` regresses
@@ -139,9 +139,10 @@ class CASTModel(DecomposerBase):
         return self.phi_inv.causal_mask(hard)
 
     def redistribute(self, batch: TrajectoryBatch) -> np.ndarray:
-        """The per-step, per-agent reward used for policy learning (CAST: phi_f's ``r``,
-        decision "reward-network")."""
-        return self.individual_rewards(batch, "phi_f")
+        """The per-step, per-agent reward used for policy learning: the latent ``r``'s mean
+        from ``config.reward_network`` (the prior phi_f by default, decision
+        "reward-network"; phi_enc reads Phi_trans's r_tilde, Eq. 3)."""
+        return self.individual_rewards(batch, self.config.reward_network)
 
     def state_dict(self) -> dict[str, Any]:
         """The model's state; CAST-L / CA-T hold no ``phi_inv`` (those saved by earlier

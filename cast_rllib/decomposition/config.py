@@ -50,8 +50,6 @@ REMOVED: dict[str, tuple[Any, str]] = {
     "rt_warmup_inv_updates": (ANY, 'read by the scheduled map only, decision "rank-gauss"'),
     "orient_latent": (True, 'the latent is always oriented, decision "orient-r-tilde"'),
     "orient_reference": ("r_tilde", 'decision "orient-r-tilde"'),
-    "reward_network": ("phi_f", 'redistribute reads phi_f, decision "reward-network"; '
-                                'individual_rewards(batch, "phi_enc") reads the encoder'),
     "val_max_episodes": (None, "every held-out episode is scored"),
     "leaky_relu_slope": (LEAKY_RELU_SLOPE, "networks.LEAKY_RELU_SLOPE"),
     "mask_init_logit": (MASK_INIT_LOGIT, "networks.MASK_INIT_LOGIT"),
@@ -93,6 +91,10 @@ class CASTConfig:
     # env's own by default (RedistributionConfig.env_obs_vectors), decision "obs-vectors".
     obs_vectors: tuple[tuple[int, int], ...] = ()
     stats_agent_episodes: int = 12_288  # each fit's statistics sample; decision "stats-sample"
+    # The latent's mean that redistribute() gives the policy: "phi_f", the prior (reads no
+    # r_tilde), or "phi_enc", the encoder's posterior (reads r_tilde; paper Sec. 2.3);
+    # decision "reward-network".
+    reward_network: str = "phi_f"
 
     # --- label-free model selection (ours; decision "heldout-selection") ---
     val_fraction: float = 0.1  # episodes of each fit's batch held out for selection
@@ -122,6 +124,8 @@ class CASTConfig:
             ("mask_threshold", 0 <= self.mask_threshold < 1, "lie in [0, 1) (a sigmoid value)"),
             ("val_fraction", 0 <= self.val_fraction < 0.5, "lie in [0, 0.5)"),
             ("select_every", self.select_every >= 0, "be an integer >= 0"),
+            ("reward_network", self.reward_network in ("phi_f", "phi_enc"),
+             "be 'phi_f' (the prior) or 'phi_enc' (the encoder)"),
             ("inv_restarts", self.inv_restarts == 1 or self.val_fraction > 0,
              "be 1 with val_fraction 0 (restarts choose by the held-out ELBO)")]
         for name, ok, want in rules:
