@@ -214,7 +214,9 @@ def _check_settings(config: SweepConfig) -> None:
 
     try:
         _settings(config.ppo)
-        RedistributionConfig.from_dict({**config.redistribution, "method": "cast"})
+        # the decomposer's options are checked per trial, against its method's decomposer
+        RedistributionConfig.from_dict({**config.redistribution, "method": "cast",
+                                        "decomposer": {}})
         check_baseline_settings(config.baselines)
         PredatorPreyConfig.from_mapping(config.env_config)
     except ValueError as err:
