@@ -62,9 +62,9 @@ def _train(algo, iterations: int):
     return [[r[k] for k in KEYS] for r in results], weights
 
 
-@pytest.mark.parametrize("method, prey", [("gt", "random"), ("cast", "flee"),
-                                          ("qmix", "random")])
-def test_a_restored_run_goes_on_as_the_uninterrupted_one(tmp_path, method, prey) -> None:
+def _goes_on_as_the_uninterrupted_run(method: str, prey: str, save, load) -> None:
+    """4 straight iterations == 2, ``save(algo)``, a fresh algorithm, ``load(algo, saved)``, 2
+    more: the same sampled and evaluation returns and the same weights, bit for bit."""
     straight = _config(method, prey).build_algo()
     try:
         expected, weights = _train(straight, 4)
@@ -73,18 +73,27 @@ def test_a_restored_run_goes_on_as_the_uninterrupted_one(tmp_path, method, prey)
     first = _config(method, prey).build_algo()
     try:
         head, _ = _train(first, 2)
-        path = first.save_to_path(str(tmp_path / "ckpt"))
+        saved = save(first)
     finally:
         first.stop()
     assert head == expected[:2]
-    resumed = _config(method, prey).build_algo()  # as a Tune trial restores (CASTTrainable)
+    resumed = _config(method, prey).build_algo()
     try:
-        resumed.restore_from_path(path)
+        load(resumed, saved)
         tail, resumed_weights = _train(resumed, 2)
     finally:
         resumed.stop()
     np.testing.assert_equal(tail, expected[2:])
     assert all(torch.equal(weights[k], resumed_weights[k]) for k in weights)
+
+
+@pytest.mark.parametrize("method, prey", [("gt", "random"), ("cast", "flee"),
+                                          ("qmix", "random")])
+def test_a_restored_run_goes_on_as_the_uninterrupted_one(tmp_path, method, prey) -> None:
+    """From files, as a Tune trial restores (CASTTrainable)."""
+    _goes_on_as_the_uninterrupted_run(
+        method, prey, lambda algo: algo.save_to_path(str(tmp_path / "ckpt")),
+        lambda algo, path: algo.restore_from_path(path))
 
 
 @pytest.mark.parametrize("method", ["gt", "qmix"])
@@ -92,22 +101,5 @@ def test_a_state_set_in_memory_goes_on_as_the_uninterrupted_one(method) -> None:
     """``algo.set_state(other.get_state())`` (no files) goes on as a restore from files: RLlib's
     ``Algorithm.set_state`` hands the evaluation runner the training runner's state (gt's
     evaluation returns differ) and resets the runner's env-step count (QMIX's epsilon)."""
-    straight = _config(method, "random").build_algo()
-    try:
-        expected, weights = _train(straight, 4)
-    finally:
-        straight.stop()
-    first = _config(method, "random").build_algo()
-    try:
-        _train(first, 2)
-        state = first.get_state()
-    finally:
-        first.stop()
-    resumed = _config(method, "random").build_algo()
-    try:
-        resumed.set_state(state)
-        tail, resumed_weights = _train(resumed, 2)
-    finally:
-        resumed.stop()
-    np.testing.assert_equal(tail, expected[2:])
-    assert all(torch.equal(weights[k], resumed_weights[k]) for k in weights)
+    _goes_on_as_the_uninterrupted_run(method, "random", lambda algo: algo.get_state(),
+                                      lambda algo, state: algo.set_state(state))
