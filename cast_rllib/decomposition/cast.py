@@ -13,7 +13,8 @@ return Q alone (Algorithm 1, lines 7-18):
 
 The reward used for policy learning is the prior's mean ``phi_f(C^n * o_t^n, a_t^n)`` (decision
 "reward-network"; ``reward_network="phi_enc"`` reads the encoder instead);
-``individual_rewards(batch, "phi_enc")`` gives the encoder's posterior mean, the paper's choice (Sec. 2.3: "the prediction of r_t^n from phi_enc is more informative").
+``individual_rewards(batch, "phi_enc")`` gives the encoder's posterior mean, the paper's choice
+(Sec. 2.3: "the prediction of r_t^n from phi_enc is more informative").
 Either is identifiable up to a monotone transform (Prop. 2.1).
 
 Numerics (ours): observations are standardised with running statistics; ``L_trans`` regresses
