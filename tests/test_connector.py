@@ -457,16 +457,20 @@ def test_the_connector_owns_the_fit_budget(method: str, inv: int) -> None:
     ("cast", {"reward_network": "phi_g"}, "CASTConfig.reward_network must be"),
     ("cast_l", {"lr_trans": -1.0}, "CASTConfig.lr_trans must be"),
     ("stas", {"reward_network": "phi_enc"}, r"unknown STASConfig key\(s\)")])
-def test_decomposer_options_are_checked_when_the_config_is_made(method, options, match) -> None:
+def test_decomposer_options_are_checked_when_the_config_is_made(monkeypatch, method, options,
+                                                                 match) -> None:
     """A bad decomposer option raises when the config is built, before any Ray process (the
-    dims come later); a good one, and any for a method without a decomposer, pass."""
-    from cast_rllib.connectors import RedistributionConfig
+    dims come later); a good one, any for a method without a decomposer, and any for a
+    decomposer registered under a built-in's name, pass."""
+    from cast_rllib.connectors import RedistributionConfig, methods
 
     with pytest.raises(ValueError, match=match):
         RedistributionConfig(method=method, decomposer=options)
     RedistributionConfig(method="cast", decomposer={"reward_network": "phi_enc",
                                                     "obs_vectors": [[0, 40]]})
     RedistributionConfig(method="gt", decomposer={"nope": 1})
+    monkeypatch.setitem(methods.LEARNED, method, lambda *args: KnownDecomposer())
+    RedistributionConfig(method=method, decomposer=options)
 
 
 def test_cast_reads_the_vectors_the_env_declares_unless_told_otherwise() -> None:

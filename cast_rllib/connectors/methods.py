@@ -40,7 +40,9 @@ LEARNED: dict[str, DecomposerFactory] = {
     "ca_t": _cast_factory(CATeam),
     "stas": _stas,  # Shapley-attention baseline; its updates per fit are trans_steps
 }
-# the config class of each built-in learned decomposer's options (RedistributionConfig.decomposer)
+# the built-in learned decomposers' factories and their options' config class
+# (RedistributionConfig.decomposer)
+BUILT_IN = dict(LEARNED)
 OPTION_CONFIGS: dict[str, type] = {"cast": CASTConfig, "cast_l": CASTConfig, "ca_t": CASTConfig,
                                    "stas": STASConfig}
 GROUND_TRUTH: dict[str, str] = {  # method -> info key
@@ -72,10 +74,11 @@ def check_decomposer_options(method: str, options: dict) -> None:
     """Raise ``ValueError`` naming an unknown key or a bad value of a built-in decomposer's
     ``options`` now, before any Ray process starts: its config is built with placeholder
     dimensions (the env's are known only in the learner, which checks ``obs_vectors``
-    against them). Registered decomposers and methods without one are not checked."""
-    config_class = OPTION_CONFIGS.get(method)
-    if config_class is None or LEARNED.get(method) is None:
+    against them). Registered decomposers (also one registered under a built-in's name) and
+    methods without one are not checked."""
+    if method not in OPTION_CONFIGS or LEARNED.get(method) is not BUILT_IN[method]:
         return
+    config_class = OPTION_CONFIGS[method]
     rest = {k: v for k, v in options.items() if k != "obs_vectors"}
     config_class.from_dict({**rest, "obs_dim": 1, "n_actions": 1, "n_agents": 1, "seed": 0})
 
