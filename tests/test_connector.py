@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from cast_rllib.connectors import RewardRedistribution, register_method
+from cast_rllib.connectors import RedistributionConfig, RewardRedistribution, register_method
 from cast_rllib.connectors.buffer import TrajectoryBuffer
 from cast_rllib.connectors.config import default_fit_every
 from cast_rllib.connectors.episodes import IncompleteEpisodeError, episodes_to_arrays
@@ -650,6 +650,32 @@ def test_reward_map_ramp_blends_the_own_scale_into_the_map() -> None:
     twin = RewardRedistribution(config=cfg)
     twin.set_state(copy.deepcopy(piece.get_state()))
     assert twin.map_weight == 1.0 and twin.iteration == 4
+
+
+def test_reward_map_transformed_ramps_from_cast_to_phi_trans_r_tilde() -> None:
+    """reward_map "transformed" with a ramp [1, 3]: CAST's latent at iteration 1, the halfway
+    blend with Phi_trans's r_tilde (CAST-L's reward) at 2, r_tilde itself from 3 on; masked
+    steps stay out (decision "reward-map")."""
+    first, module = _episodes(40, seed=0)
+    later, _ = _episodes(20, seed=1)
+    cfg = {"method": "cast", "warmup_episodes": 1, "fit_every": 100, "trans_steps": 3,
+           "inv_steps": 3, "async_fit": False, "fit_batch_size": 16,
+           "reward_map": "transformed", "reward_map_ramp": [1, 3]}
+    piece = RewardRedistribution(config=cfg)
+    for step, episodes in enumerate((first, copy.deepcopy(later), copy.deepcopy(later))):
+        piece(rl_module=module, batch={}, episodes=episodes)
+        arrays = episodes_to_arrays(episodes)
+        raw = piece.decomposer.redistribute(arrays.batch)
+        rt = piece.decomposer.transformed_rewards(arrays.batch)
+        weight = step / 2
+        want = (1.0 - weight) * raw + weight * rt
+        got = _agent_rewards(episodes)
+        for j, aid in enumerate(arrays.agent_ids):
+            np.testing.assert_allclose(got[aid], want[..., j][arrays.batch.mask], atol=1e-9)
+    assert piece._reward_map is None and piece.n_fits == 1  # nothing fitted for the map
+    assert not np.allclose(rt, raw)
+    with pytest.raises(ValueError, match="reads CAST's Phi_trans output"):
+        RedistributionConfig.from_dict({"method": "stas", "reward_map": "transformed"})
 
 
 def test_reward_map_settings_are_checked() -> None:

@@ -21,7 +21,7 @@ OWNED_KEYS = {"batch_size": "fit_batch_size", "trans_steps": "trans_steps",
 
 
 FIT_DEVICES = ("cpu", "cuda", "auto")
-REWARD_MAPS = ("none", "rank_gauss", "r_tilde")
+REWARD_MAPS = ("none", "rank_gauss", "r_tilde", "transformed")
 DEFAULT_FIT_EVERY = 10  # iterations between fits up to N = 10 agents (decision "fit-budget")
 
 
@@ -65,8 +65,9 @@ class RedistributionConfig:
     # reward, refitted label-free on the buffer's latest reward_map_episodes at each swap of
     # the model: "none" (the decomposer's own scale; CAST: the prior's standardised latent),
     # "rank_gauss" (onto N(0, 1)) or "r_tilde" (onto the quantiles of the agent's own Phi_trans
-    # r_tilde, CAST's methods only: the latent's order, the return's magnitudes). Decision
-    # "reward-map".
+    # r_tilde, CAST's methods only: the latent's order, the return's magnitudes) or
+    # "transformed" (Phi_trans's r_tilde itself, CAST-L's reward; CAST's methods only; with a
+    # reward_map_ramp: CAST's reward early, CAST-L's late). Decision "reward-map".
     reward_map: str = "none"
     reward_map_episodes: int = 2000
     # A ramp onto reward_map: [start, end] iterations; before start PPO learns from the
@@ -126,9 +127,10 @@ class RedistributionConfig:
             raise ValueError(f"async_fit_cpus must be > 0, got {self.async_fit_cpus!r}")
         if self.reward_map not in REWARD_MAPS:
             raise ValueError(f"reward_map must be one of {REWARD_MAPS}, got {self.reward_map!r}")
-        if self.reward_map == "r_tilde" and self.method not in ENV_VECTOR_METHODS:
-            raise ValueError(f"reward_map='r_tilde' maps onto CAST's Phi_trans output; method "
-                             f"{self.method!r} has none (use 'rank_gauss' or 'none')")
+        reads_trans = self.reward_map in ("r_tilde", "transformed")
+        if reads_trans and self.method not in ENV_VECTOR_METHODS:
+            raise ValueError(f"reward_map={self.reward_map!r} reads CAST's Phi_trans output; "
+                             f"method {self.method!r} has none (use 'rank_gauss' or 'none')")
         if self.reward_map_ramp is not None:
             ramp = tuple(int(v) for v in self.reward_map_ramp)
             if len(ramp) != 2 or not 0 <= ramp[0] <= ramp[1]:
@@ -136,7 +138,8 @@ class RedistributionConfig:
                                  f"start <= end, got {list(self.reward_map_ramp)!r}")
             if self.reward_map == "none":
                 raise ValueError("reward_map_ramp ramps onto reward_map, which is 'none': set "
-                                 "reward_map ('rank_gauss' or 'r_tilde') or drop the ramp")
+                                 "reward_map ('rank_gauss', 'r_tilde' or 'transformed') or drop "
+                                 "the ramp")
             self.reward_map_ramp = ramp
         if self.fit_device not in FIT_DEVICES:
             raise ValueError(f"fit_device must be one of {FIT_DEVICES}, got {self.fit_device!r}")

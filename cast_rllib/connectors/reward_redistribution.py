@@ -39,6 +39,7 @@ from cast_rllib.connectors.buffer import TrajectoryBuffer
 from cast_rllib.connectors.config import RedistributionConfig, default_fit_every
 from cast_rllib.connectors.episodes import EpisodeArrays, episodes_to_arrays, write_rewards
 from cast_rllib.connectors.methods import GROUND_TRUTH, LEARNED, MONOTONE_MAPPED
+from cast_rllib.decomposition import TrajectoryBatch
 from cast_rllib.decomposition.metrics import (catch_attribution, catch_credit, pearson,
                                               spearman)
 from cast_rllib.decomposition.rt_normalisation import RankGauss
@@ -106,7 +107,7 @@ class RewardRedistribution(ConnectorV2):
                     self._finish_fit(info)
             if self.n_fits and self.ready:
                 new_rewards = self.cfg.sign * self._shaped(
-                    self.decomposer.redistribute(arrays.batch), arrays.batch.mask)
+                    self.decomposer.redistribute(arrays.batch), arrays.batch)
         elif method in GROUND_TRUTH:
             new_rewards = self._ground_truth(arrays, GROUND_TRUTH[method])
             if method in MONOTONE_MAPPED:
@@ -212,23 +213,28 @@ class RewardRedistribution(ConnectorV2):
             self._gt_map.fit(values[mask])
         return _apply(self._gt_map, values, mask)
 
-    def _shaped(self, values: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        """``reward_map``: the redistributed reward ``values [B, T, N]`` through a per-agent
-        monotone map, fitted (label-free) on the buffer's latest ``reward_map_episodes`` after
-        each swap: onto N(0, 1) (``rank_gauss``) or onto the quantiles of each agent's own
-        Phi_trans r_tilde (``r_tilde``: the latent's order, the return's magnitudes); decision
-        "reward-map"."""
+    def _shaped(self, values: np.ndarray, batch: TrajectoryBatch) -> np.ndarray:
+        """``reward_map``: the redistributed reward ``values [B, T, N]`` of ``batch`` through
+        a per-agent monotone map, fitted (label-free) on the buffer's latest
+        ``reward_map_episodes`` after each swap: onto N(0, 1) (``rank_gauss``) or onto the
+        quantiles of each agent's own Phi_trans r_tilde (``r_tilde``: the latent's order, the
+        return's magnitudes); or replaced by Phi_trans's r_tilde itself (``transformed``,
+        CAST-L's reward, Eq. 2); blended by ``map_weight``. Decision "reward-map"."""
         kind, weight = self.cfg.reward_map, self.map_weight
         if kind == "none" or weight == 0.0:
             return values
-        if self._reward_map is None or self._map_fits != self.n_fits:
-            sample = self.buffer.latest(self.cfg.reward_map_episodes)
-            onto = (self.decomposer.transformed_rewards(sample)[sample.mask]
-                    if kind == "r_tilde" else None)
-            self._reward_map = RankGauss(values.shape[-1])
-            self._reward_map.fit(self.decomposer.redistribute(sample)[sample.mask], onto)
-            self._map_fits = self.n_fits
-        mapped = _apply(self._reward_map, values, mask)
+        if kind == "transformed":
+            rt = self.decomposer.transformed_rewards(batch)
+            mapped = np.where(batch.mask[..., None], rt, 0.0)
+        else:
+            if self._reward_map is None or self._map_fits != self.n_fits:
+                sample = self.buffer.latest(self.cfg.reward_map_episodes)
+                onto = (self.decomposer.transformed_rewards(sample)[sample.mask]
+                        if kind == "r_tilde" else None)
+                self._reward_map = RankGauss(values.shape[-1])
+                self._reward_map.fit(self.decomposer.redistribute(sample)[sample.mask], onto)
+                self._map_fits = self.n_fits
+            mapped = _apply(self._reward_map, values, batch.mask)
         return mapped if weight == 1.0 else (1.0 - weight) * values + weight * mapped
 
     @property
