@@ -114,7 +114,8 @@ def main() -> None:
     ap.add_argument("--resume", action="store_true", help="finish an interrupted sweep")
     ap.add_argument("--table-only", action="store_true", help="tabulate a finished sweep")
     ap.add_argument("--export", help="write the sweep's runs to this .json.gz file")
-    ap.add_argument("--results", nargs="+", help="tabulate these exported files instead")
+    ap.add_argument("--results", nargs="+", help="tabulate these exported files instead; "
+                    "FILE.json.gz:gt,episodic takes those methods' runs only")
     ap.add_argument("--also", nargs="+", default=[],
                     help="other sweeps of the same store to tabulate beside (e.g. baselines)")
     ap.add_argument("--at", type=int, nargs="+", default=HORIZONS, help="horizons, env steps")

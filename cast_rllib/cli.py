@@ -210,7 +210,7 @@ def _add_report(sub) -> None:
     rp.add_argument("--results", nargs="+", default=None, metavar="FILE.json.gz",
                     help="committed results (benchmarks/learning.py --export) to import into "
                     "the store as experiment --experiment first, e.g. to rebuild a figure on "
-                    "another machine")
+                    "another machine; FILE.json.gz:cast,gt takes those methods' runs only")
     rp.add_argument("--ui-base", default="http://127.0.0.1:5000",
                     help="MLflow UI address that index.html links runs to (default "
                     "http://127.0.0.1:5000, where `mlflow ui` serves)")

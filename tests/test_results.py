@@ -96,6 +96,10 @@ def test_results_round_trip_keeps_evaluations_and_thins_the_rest(tmp_path) -> No
         np.testing.assert_allclose(values, old.curve(SPEARMAN)[1][steps - 1], rtol=1e-6)
     two = load_results(path, path)
     assert len(two) == 2 * len(runs)
+    picked = load_results(f"{path}:gt", f"{path}:cast")
+    assert [(r.method, r.seed) for r in picked] == [("gt", 0), ("cast", 0), ("cast", 1)]
+    with pytest.raises(ValueError, match=r"holds no runs of method\(s\) \['qmix'\]"):
+        load_results(f"{path}:gt,qmix")
 
 
 def test_a_live_metric_reads_the_same_stretch_of_a_store_and_of_its_results_file(tmp_path) -> None:

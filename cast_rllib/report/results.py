@@ -60,15 +60,26 @@ def export_results(runs: Iterable[RunData], path: str | Path, *, source: str = "
 
 
 def load_results(*paths: str | Path) -> list[RunData]:
-    """The runs of one or more :func:`export_results` files."""
+    """The runs of one or more :func:`export_results` files. A path may name the methods to
+    take from its file after a colon, ``FILE.json.gz:gt,episodic`` (to draw one method's runs
+    from one file and the others' from another); a method the file does not hold is an
+    error."""
     runs = []
-    for path in paths:
+    for spec in paths:
+        path, wanted = _selection(spec)
         with gzip.open(path, "rt", encoding="utf-8") as fh:
             doc = json.load(fh)
         if doc.get("format") != FORMAT:
             raise ValueError(f"{path}: results format {doc.get('format')!r}, this version "
                              f"reads {FORMAT}")
+        held = {entry["method"] for entry in doc["runs"]}
+        missing = sorted(set(wanted or ()) - held)
+        if missing:
+            raise ValueError(f"{path} holds no runs of method(s) {missing}; it holds "
+                             f"{sorted(held)}")
         for entry in doc["runs"]:
+            if wanted is not None and entry["method"] not in wanted:
+                continue
             run = RunData(run_id=entry["run_id"], method=entry["method"],
                           n_predators=int(entry["n_predators"]), variant=entry["variant"],
                           seed=int(entry["seed"]), sign=int(entry["sign"]),
@@ -79,6 +90,15 @@ def load_results(*paths: str | Path) -> list[RunData]:
                                              dtype=np.float64))
             runs.append(run)
     return runs
+
+
+def _selection(spec: str | Path) -> tuple[Path, set[str] | None]:
+    """``FILE.json.gz[:method,...]`` -> the file and the methods to take (None: all)."""
+    text = str(spec)
+    head, sep, tail = text.rpartition(":")
+    if sep and head.endswith(".json.gz") and tail:
+        return Path(head), {m.strip() for m in tail.split(",") if m.strip()}
+    return Path(text), None
 
 
 def import_results(runs: list[RunData], experiment: str, tracking_uri: str | None = None,
