@@ -3,8 +3,8 @@
 Given an RLlib checkpoint of a learned-reward run (``cast``, its ablations ``cast_l`` /
 ``ca_t``, or ``stas``; from ``cast-rllib train`` or a sweep trial), roll the trained policy out
 greedily on the checkpoint's own env runner and write, per episode, a heatmap of each agent's
-redistributed reward over time (the reward PPO learns from: ``sign * redistribute``, exactly
-as the learner connector computes it) beside the true individual rewards when the env reports
+redistributed reward over time (the reward PPO learns from: ``sign * redistribute`` through
+the run's ``reward_map``, exactly as the learner connector computes it) beside the true individual rewards when the env reports
 them (evaluation only), the causal structure (the soft mask ``C = sigmoid(phi_cau)`` per agent
 x named observation dim with the true reward dims outlined, Eq. 3 / A42, Fig. 4; the hard mask
 as a CSV table), the per-step credits as JSON and CSV, and the catch credit (on catch steps,
@@ -124,7 +124,8 @@ def redistribution_of(algo):
 
 def explain(algo, episodes: int) -> Explanation:
     """Roll the trained policy out greedily for ``episodes`` complete episodes and compute
-    the credits the learner connector would give them (``sign * redistribute``)."""
+    the credits the learner connector would give them (``policy_rewards``: ``sign *
+    redistribute`` through the run's ``reward_map`` at its last iteration's weight)."""
     from cast_rllib.connectors.episodes import episodes_to_arrays
 
     if episodes < 1:
@@ -133,7 +134,7 @@ def explain(algo, episodes: int) -> Explanation:
     sampled = algo.env_runner.sample(num_episodes=episodes, explore=False)
     arrays = episodes_to_arrays(sampled[:episodes], piece.agent_ids)
     model = piece.decomposer
-    credits = piece.cfg.sign * model.redistribute(arrays.batch)
+    credits = piece.policy_rewards(arrays.batch)
     names, dims = _env_hooks(algo)
     d = arrays.batch.obs_dim
     if names is None or len(names) != d:

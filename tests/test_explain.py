@@ -77,6 +77,23 @@ def test_explain_writes_the_models_credits(cast_checkpoint, tmp_path) -> None:
         assert credit["z"] is None and np.isnan(z)
 
 
+def test_explain_shows_the_reward_after_the_runs_reward_map(cast_checkpoint) -> None:
+    """With a ``reward_map`` the policy learns from the mapped reward, and explain shows that:
+    here "transformed" in full, Phi_trans's r_tilde (times the run's sign)."""
+    algo = load_algorithm(cast_checkpoint)
+    try:
+        piece = algo.learner_group._learner.reward_redistribution
+        piece.cfg.reward_map, piece.cfg.reward_map_ramp = "transformed", None
+        expl = explain(algo, episodes=2)
+        expected = piece.cfg.sign * piece.decomposer.transformed_rewards(expl.batch)
+    finally:
+        algo.stop()
+    mask = expl.batch.mask
+    np.testing.assert_allclose(expl.credits[mask], expected[mask], rtol=0, atol=1e-12)
+    assert not np.allclose(expl.credits[mask],
+                           piece.cfg.sign * piece.decomposer.redistribute(expl.batch)[mask])
+
+
 def test_explain_refuses_what_it_cannot_explain(tmp_path) -> None:
     with pytest.raises(ValueError, match="not an RLlib checkpoint"):
         algorithm_dir(tmp_path)

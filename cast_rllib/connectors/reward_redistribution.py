@@ -106,8 +106,7 @@ class RewardRedistribution(ConnectorV2):
                     timing["fit_wait_seconds"] = timing["fit_seconds"]
                     self._finish_fit(info)
             if self.n_fits and self.ready:
-                new_rewards = self.cfg.sign * self._shaped(
-                    self.decomposer.redistribute(arrays.batch), arrays.batch)
+                new_rewards = self.policy_rewards(arrays.batch)
         elif method in GROUND_TRUTH:
             new_rewards = self._ground_truth(arrays, GROUND_TRUTH[method])
             if method in MONOTONE_MAPPED:
@@ -212,6 +211,12 @@ class RewardRedistribution(ConnectorV2):
             self._gt_map = RankGauss(values.shape[-1])
             self._gt_map.fit(values[mask])
         return _apply(self._gt_map, values, mask)
+
+    def policy_rewards(self, batch: TrajectoryBatch) -> np.ndarray:
+        """The reward PPO learns from on ``batch``, ``[B, T, N]``: ``sign`` times the
+        decomposer's redistributed reward through ``reward_map`` at this iteration's weight
+        (what the connector writes into the episodes; ``explain`` shows the same)."""
+        return self.cfg.sign * self._shaped(self.decomposer.redistribute(batch), batch)
 
     def _shaped(self, values: np.ndarray, batch: TrajectoryBatch) -> np.ndarray:
         """``reward_map``: the redistributed reward ``values [B, T, N]`` of ``batch`` through
