@@ -688,12 +688,33 @@ def test_reward_map_settings_are_checked() -> None:
                             r"reward_map_ramp must be \[start, end\]"),
                            ({"reward_map": "r_tilde", "reward_map_ramp": [1, 2, 3]},
                             "reward_map_ramp must be"),
-                           ({"reward_map_ramp": [0, 10]}, "which is 'none'"),
+                           ({"method": "stas", "reward_map_ramp": [0, 10]},
+                            "which is 'none'"),
+                           ({"reward_map": "none", "reward_map_ramp": [0, 10]},
+                            "which is 'none'"),
                            ({"reward_map": "r_tilde", "reward_map_ramp": "soon"},
                             "must be a list of integers")):
         with pytest.raises(ValueError, match=match):
             RedistributionConfig.from_dict(options)
     RedistributionConfig.from_dict({"method": "stas", "reward_map": "rank_gauss"})
+
+
+def test_reward_map_defaults_by_method() -> None:
+    """reward_map unset: CAST hands PPO over to Phi_trans's r_tilde over iterations 400-500
+    (a ramp set by the user moves it); every other method keeps its own scale; an explicit
+    "none" keeps CAST's latent throughout (decision "reward-map")."""
+    def resolved(**options):
+        cfg = RedistributionConfig.from_dict(options)
+        return cfg.reward_map, cfg.reward_map_ramp
+
+    assert resolved() == ("transformed", (400, 500))
+    assert resolved(reward_map_ramp=[100, 200]) == ("transformed", (100, 200))
+    assert resolved(reward_map="none") == ("none", None)
+    assert resolved(reward_map="transformed") == ("transformed", None)
+    for method in ("cast_l", "ca_t", "stas", "gt", "episodic"):
+        assert resolved(method=method) == ("none", None)
+    again = RedistributionConfig.from_dict(RedistributionConfig.from_dict({}).to_dict())
+    assert (again.reward_map, again.reward_map_ramp) == ("transformed", (400, 500))
 
 
 def test_the_default_buffer_keeps_240k_agent_episodes() -> None:

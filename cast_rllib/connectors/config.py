@@ -22,6 +22,11 @@ OWNED_KEYS = {"batch_size": "fit_batch_size", "trans_steps": "trans_steps",
 
 FIT_DEVICES = ("cpu", "cuda", "auto")
 REWARD_MAPS = ("none", "rank_gauss", "r_tilde", "transformed")
+# The policy-side reward of a method whose reward_map is not set: (reward_map, ramp). CAST
+# hands PPO over from its latent to Phi_trans's r_tilde over iterations 400-500 (0.8-1.0M env
+# steps at 2000 per iteration); every other method keeps its own scale. Decision "reward-map".
+DEFAULT_REWARD_MAPS: dict[str, tuple[str, tuple[int, int] | None]] = {
+    "cast": ("transformed", (400, 500))}
 DEFAULT_FIT_EVERY = 10  # iterations between fits up to N = 10 agents (decision "fit-budget")
 
 
@@ -61,19 +66,21 @@ class RedistributionConfig:
     warmup_inv_steps: int | None = None
     seed: int = 0
     decomposer: dict[str, Any] = field(default_factory=dict)  # e.g. CASTConfig overrides
-    # The policy-side shape of a learned reward: a per-agent monotone map of the redistributed
-    # reward, refitted label-free on the buffer's latest reward_map_episodes at each swap of
-    # the model: "none" (the decomposer's own scale; CAST: the prior's standardised latent),
+    # The policy-side shape of a learned reward: "none" (the decomposer's own scale; CAST: the
+    # prior's standardised latent), a per-agent monotone map of the redistributed reward
+    # refitted label-free on the buffer's latest reward_map_episodes at each swap of the model,
     # "rank_gauss" (onto N(0, 1)) or "r_tilde" (onto the quantiles of the agent's own Phi_trans
-    # r_tilde, CAST's methods only: the latent's order, the return's magnitudes) or
-    # "transformed" (Phi_trans's r_tilde itself, CAST-L's reward; CAST's methods only; with a
-    # reward_map_ramp: CAST's reward early, CAST-L's late). Decision "reward-map".
-    reward_map: str = "none"
+    # r_tilde, CAST's methods only: the latent's order, the return's magnitudes), or
+    # "transformed" (Phi_trans's r_tilde itself, CAST-L's reward, CAST's methods only). None:
+    # the method's default (DEFAULT_REWARD_MAPS, with its ramp unless reward_map_ramp is set:
+    # CAST "transformed" over iterations 400-500; others "none"). Decision "reward-map".
+    reward_map: str | None = None
     reward_map_episodes: int = 2000
     # A ramp onto reward_map: [start, end] iterations; before start PPO learns from the
     # decomposer's own scale, after end from reward_map's, in between from the linear blend
     # (1 - w) * own + w * mapped, w = (iteration - start) / (end - start). None: reward_map
-    # from the first swap on. Decision "reward-map".
+    # from the first swap on (or the method's default ramp, when reward_map is None too).
+    # Decision "reward-map".
     reward_map_ramp: tuple[int, ...] | None = None
     # CAST's inputs (cast, cast_l, ca_t): the log lengths of the 2-D vectors the env declares
     # in its observations (``observation_vectors()``; Predator-Prey: relative positions and
@@ -125,6 +132,10 @@ class RedistributionConfig:
             raise ValueError(f"fit_batch_size must be >= 1, got {self.fit_batch_size!r}")
         if not self.async_fit_cpus > 0:
             raise ValueError(f"async_fit_cpus must be > 0, got {self.async_fit_cpus!r}")
+        if self.reward_map is None:
+            self.reward_map, ramp = DEFAULT_REWARD_MAPS.get(self.method, ("none", None))
+            if self.reward_map_ramp is None:
+                self.reward_map_ramp = ramp
         if self.reward_map not in REWARD_MAPS:
             raise ValueError(f"reward_map must be one of {REWARD_MAPS}, got {self.reward_map!r}")
         reads_trans = self.reward_map in ("r_tilde", "transformed")
