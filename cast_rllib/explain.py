@@ -3,14 +3,14 @@
 Given an RLlib checkpoint of a learned-reward run (``cast``, its ablations ``cast_l`` /
 ``ca_t``, or ``stas``; from ``cast-rllib train`` or a sweep trial), roll the trained policy out
 greedily on the checkpoint's own env runner and write, per episode, a heatmap of each agent's
-redistributed reward over time (the reward PPO learns from: ``sign * redistribute`` through
-the run's ``reward_map``, exactly as the learner connector computes it) beside the true individual rewards when the env reports
-them (evaluation only), the causal structure (the soft mask ``C = sigmoid(phi_cau)`` per agent
-x named observation dim with the true reward dims outlined, Eq. 3 / A42, Fig. 4; the hard mask
-as a CSV table), the per-step credits as JSON and CSV, and the catch credit (on catch steps,
-the catching predator's credit as a z-score of its own and the share of its episode credit on
-its catches; evaluation only). The files can be logged to the
-run's MLflow run.
+redistributed reward over time (the reward PPO learns from, ``policy_rewards``: ``sign *
+redistribute`` through the run's ``reward_map``, exactly as the learner connector computes it)
+beside the true individual rewards when the env reports them (evaluation only), the causal
+structure (the soft mask ``C = sigmoid(phi_cau)`` per agent x named observation dim with the
+true reward dims outlined, Eq. 3 / A42, Fig. 4; the hard mask as a CSV table), the per-step
+credits as JSON and CSV, and the catch credit (on catch steps, the catching predator's credit
+as a z-score of its own and the share of its episode credit on its catches; evaluation only).
+The files can be logged to the run's MLflow run.
 
 An env names its observation dims with ``observation_names() -> list[str]`` and (optionally)
 declares the dims its reward is computed from with ``reward_dimensions() -> bool [N, D]``

@@ -652,14 +652,16 @@ def test_reward_map_ramp_blends_the_own_scale_into_the_map() -> None:
     assert twin.map_weight == 1.0 and twin.iteration == 4
 
 
-def test_reward_map_transformed_ramps_from_cast_to_phi_trans_r_tilde() -> None:
-    """reward_map "transformed" with a ramp [1, 3]: CAST's latent at iteration 1, the halfway
-    blend with Phi_trans's r_tilde (CAST-L's reward) at 2, r_tilde itself from 3 on; masked
-    steps stay out (decision "reward-map")."""
+@pytest.mark.parametrize("sign", [1, -1])
+def test_reward_map_transformed_ramps_from_cast_to_phi_trans_r_tilde(sign) -> None:
+    """reward_map "transformed" with a ramp [1, 3]: CAST's latent (times the sign) at
+    iteration 1, the halfway blend with Phi_trans's r_tilde (CAST-L's reward) at 2, r_tilde
+    itself from 3 on, never sign-flipped (it is oriented by Q); masked steps stay out
+    (decision "reward-map")."""
     first, module = _episodes(40, seed=0)
     later, _ = _episodes(20, seed=1)
     cfg = {"method": "cast", "warmup_episodes": 1, "fit_every": 100, "trans_steps": 3,
-           "inv_steps": 3, "async_fit": False, "fit_batch_size": 16,
+           "inv_steps": 3, "async_fit": False, "fit_batch_size": 16, "sign": sign,
            "reward_map": "transformed", "reward_map_ramp": [1, 3]}
     piece = RewardRedistribution(config=cfg)
     for step, episodes in enumerate((first, copy.deepcopy(later), copy.deepcopy(later))):
@@ -668,10 +670,12 @@ def test_reward_map_transformed_ramps_from_cast_to_phi_trans_r_tilde() -> None:
         raw = piece.decomposer.redistribute(arrays.batch)
         rt = piece.decomposer.transformed_rewards(arrays.batch)
         weight = step / 2
-        want = (1.0 - weight) * raw + weight * rt
+        want = (1.0 - weight) * sign * raw + weight * rt
         got = _agent_rewards(episodes)
         for j, aid in enumerate(arrays.agent_ids):
             np.testing.assert_allclose(got[aid], want[..., j][arrays.batch.mask], atol=1e-9)
+        np.testing.assert_allclose(piece.policy_rewards(arrays.batch)[arrays.batch.mask],
+                                   want[arrays.batch.mask], atol=1e-12)
     assert piece._reward_map is None and piece.n_fits == 1  # nothing fitted for the map
     assert not np.allclose(rt, raw)
     with pytest.raises(ValueError, match="reads CAST's Phi_trans output"):

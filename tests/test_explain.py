@@ -79,13 +79,15 @@ def test_explain_writes_the_models_credits(cast_checkpoint, tmp_path) -> None:
 
 def test_explain_shows_the_reward_after_the_runs_reward_map(cast_checkpoint) -> None:
     """With a ``reward_map`` the policy learns from the mapped reward, and explain shows that:
-    here "transformed" in full, Phi_trans's r_tilde (times the run's sign)."""
+    here "transformed" in full, Phi_trans's r_tilde (oriented by Q: the run's sign -1 does not
+    flip it)."""
     algo = load_algorithm(cast_checkpoint)
     try:
         piece = algo.learner_group._learner.reward_redistribution
         piece.cfg.reward_map, piece.cfg.reward_map_ramp = "transformed", None
         expl = explain(algo, episodes=2)
-        expected = piece.cfg.sign * piece.decomposer.transformed_rewards(expl.batch)
+        expected = piece.decomposer.transformed_rewards(expl.batch)
+        assert piece.cfg.sign == -1
     finally:
         algo.stop()
     mask = expl.batch.mask

@@ -213,34 +213,37 @@ class RewardRedistribution(ConnectorV2):
         return _apply(self._gt_map, values, mask)
 
     def policy_rewards(self, batch: TrajectoryBatch) -> np.ndarray:
-        """The reward PPO learns from on ``batch``, ``[B, T, N]``: ``sign`` times the
-        decomposer's redistributed reward through ``reward_map`` at this iteration's weight
-        (what the connector writes into the episodes; ``explain`` shows the same)."""
-        return self.cfg.sign * self._shaped(self.decomposer.redistribute(batch), batch)
-
-    def _shaped(self, values: np.ndarray, batch: TrajectoryBatch) -> np.ndarray:
-        """``reward_map``: the redistributed reward ``values [B, T, N]`` of ``batch`` through
-        a per-agent monotone map, fitted (label-free) on the buffer's latest
-        ``reward_map_episodes`` after each swap: onto N(0, 1) (``rank_gauss``) or onto the
-        quantiles of each agent's own Phi_trans r_tilde (``r_tilde``: the latent's order, the
-        return's magnitudes); or replaced by Phi_trans's r_tilde itself (``transformed``,
-        CAST-L's reward, Eq. 2); blended by ``map_weight``. Decision "reward-map"."""
+        """The reward PPO learns from on ``batch``, ``[B, T, N]`` (what the connector writes
+        into the episodes; ``explain`` shows the same): ``sign`` times the decomposer's
+        redistributed reward, blended by ``map_weight`` into ``reward_map``'s. The monotone
+        maps carry the sign too; ``transformed`` does not: Phi_trans's r_tilde is in Q's
+        units, oriented by Q (Eq. 2), while the sign orients a learned latent (paper Sec. 2.4).
+        Decision "reward-map"."""
+        raw = self.decomposer.redistribute(batch)
+        own = self.cfg.sign * raw
         kind, weight = self.cfg.reward_map, self.map_weight
         if kind == "none" or weight == 0.0:
-            return values
+            return own
         if kind == "transformed":
-            rt = self.decomposer.transformed_rewards(batch)
-            mapped = np.where(batch.mask[..., None], rt, 0.0)
+            mapped = np.where(batch.mask[..., None], self.decomposer.transformed_rewards(batch),
+                              0.0)
         else:
-            if self._reward_map is None or self._map_fits != self.n_fits:
-                sample = self.buffer.latest(self.cfg.reward_map_episodes)
-                onto = (self.decomposer.transformed_rewards(sample)[sample.mask]
-                        if kind == "r_tilde" else None)
-                self._reward_map = RankGauss(values.shape[-1])
-                self._reward_map.fit(self.decomposer.redistribute(sample)[sample.mask], onto)
-                self._map_fits = self.n_fits
-            mapped = _apply(self._reward_map, values, batch.mask)
-        return mapped if weight == 1.0 else (1.0 - weight) * values + weight * mapped
+            mapped = self.cfg.sign * self._monotone_mapped(raw, batch.mask)
+        return mapped if weight == 1.0 else (1.0 - weight) * own + weight * mapped
+
+    def _monotone_mapped(self, values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """The redistributed reward ``values [B, T, N]`` through ``reward_map``'s per-agent
+        monotone map, fitted (label-free) on the buffer's latest ``reward_map_episodes`` after
+        each swap: onto N(0, 1) (``rank_gauss``) or onto the quantiles of each agent's own
+        Phi_trans r_tilde (``r_tilde``: the latent's order, the return's magnitudes)."""
+        if self._reward_map is None or self._map_fits != self.n_fits:
+            sample = self.buffer.latest(self.cfg.reward_map_episodes)
+            onto = (self.decomposer.transformed_rewards(sample)[sample.mask]
+                    if self.cfg.reward_map == "r_tilde" else None)
+            self._reward_map = RankGauss(values.shape[-1])
+            self._reward_map.fit(self.decomposer.redistribute(sample)[sample.mask], onto)
+            self._map_fits = self.n_fits
+        return _apply(self._reward_map, values, mask)
 
     @property
     def map_weight(self) -> float:
