@@ -219,16 +219,15 @@ class RewardRedistribution(ConnectorV2):
         maps carry the sign too; ``transformed`` does not: Phi_trans's r_tilde is in Q's
         units, oriented by Q (Eq. 2), while the sign orients a learned latent (paper Sec. 2.4).
         Decision "reward-map"."""
+        kind, weight = self.cfg.reward_map, self.map_weight
+        if kind == "transformed" and weight == 1.0:  # past the hand-over: no latent needed
+            return self.decomposer.transformed_rewards(batch)  # masked steps are 0
         raw = self.decomposer.redistribute(batch)
         own = self.cfg.sign * raw
-        kind, weight = self.cfg.reward_map, self.map_weight
         if kind == "none" or weight == 0.0:
             return own
-        if kind == "transformed":
-            mapped = np.where(batch.mask[..., None], self.decomposer.transformed_rewards(batch),
-                              0.0)
-        else:
-            mapped = self.cfg.sign * self._monotone_mapped(raw, batch.mask)
+        mapped = (self.decomposer.transformed_rewards(batch) if kind == "transformed"
+                  else self.cfg.sign * self._monotone_mapped(raw, batch.mask))
         return mapped if weight == 1.0 else (1.0 - weight) * own + weight * mapped
 
     def _monotone_mapped(self, values: np.ndarray, mask: np.ndarray) -> np.ndarray:
