@@ -103,6 +103,13 @@ def _report(args: argparse.Namespace) -> int:
         from cast_rllib.report.results import import_results, load_results
 
         import_results(load_results(*args.results), args.experiment, args.mlflow_uri)
+    if args.export:  # the finished trials' histories, to commit (report.results)
+        from cast_rllib.report.data import load_runs, select_runs
+        from cast_rllib.report.results import export_results
+
+        runs = select_runs(load_runs(args.experiment, args.mlflow_uri, keys=None)).runs
+        print(f"wrote {len(runs)} finished runs to "
+              f"{export_results(runs, args.export, source=args.experiment)}", file=sys.stderr)
     summary = build_report(args.experiment, args.out, tracking_uri=args.mlflow_uri,
                            ui_base=args.ui_base)
     print(json.dumps(summary))
@@ -211,6 +218,9 @@ def _add_report(sub) -> None:
                     help="committed results (benchmarks/learning.py --export) to import into "
                     "the store as experiment --experiment first, e.g. to rebuild a figure on "
                     "another machine; FILE.json.gz:cast,gt takes those methods' runs only")
+    rp.add_argument("--export", default=None, metavar="FILE.json.gz",
+                    help="also write the experiment's finished trials' metric histories to "
+                    "this file (to commit; --results rebuilds the report from it anywhere)")
     rp.add_argument("--ui-base", default="http://127.0.0.1:5000",
                     help="MLflow UI address that index.html links runs to (default "
                     "http://127.0.0.1:5000, where `mlflow ui` serves)")

@@ -187,8 +187,9 @@ def test_the_comparison_ranks_both_summaries_and_places_each_method_in_the_gap()
 
 
 def test_committed_results_rebuild_the_report_in_a_fresh_store(tmp_path, capsys) -> None:
-    """export -> a file -> `cast-rllib report --results` on another machine (a fresh store):
-    the same comparison table; a second import under the same name is refused."""
+    """export (as a function, and as `cast-rllib report --export`) -> a file -> `cast-rllib
+    report --results` on another machine (a fresh store): the same comparison table; a
+    second import under the same name is refused."""
     from cast_rllib.cli import main
     from cast_rllib.report import build_report
     from cast_rllib.report.build import REPORT_KEYS
@@ -199,8 +200,14 @@ def test_committed_results_rebuild_the_report_in_a_fresh_store(tmp_path, capsys)
     build_report(tracked.experiment, tmp_path / "here", workdir=tracked.workdir,
                  log_to_mlflow=False)
     runs = select_runs(load_runs(tracked.experiment, workdir=tracked.workdir,
-                                 keys=REPORT_KEYS)).runs
+                                 keys=None)).runs
+    assert set(REPORT_KEYS) <= set(runs[0].history)
     path = export_results(runs, tmp_path / "results.json.gz", source="smoke")
+    cli_path = tmp_path / "cli.json.gz"
+    assert main(["report", "--experiment", tracked.experiment, "--out", str(tmp_path / "cli"),
+                 "--mlflow-uri", tracked.uri, "--export", str(cli_path)]) == 0
+    with gzip.open(path, "rt") as a, gzip.open(cli_path, "rt") as b:
+        assert json.load(a)["runs"] == json.load(b)["runs"]  # every metric, every run
     fresh = f"sqlite:///{tmp_path / 'fresh' / 'mlflow.db'}"
     (tmp_path / "fresh").mkdir()
     assert main(["report", "--experiment", "rebuilt", "--out", str(tmp_path / "there"),
