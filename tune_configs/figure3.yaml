@@ -9,7 +9,7 @@
 #   cast-rllib sweep tune_configs/figure3.yaml    (resume: the same command with --resume)
 name: figure3
 grid:
-  method: [cast, stas, qmix, coma, sqddpg, gt, episodic]
+  method: [cast, gt, episodic, stas, coma, sqddpg, qmix]   # cheapest first: a partial sweep compares
   n_predators: [3]
   variant: [linear, nonlinear]
   seed: [0, 1, 2]

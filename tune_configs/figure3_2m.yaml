@@ -10,7 +10,7 @@
 # report shows the choice).
 name: figure3_2m
 grid:
-  method: [cast, stas, qmix, coma, sqddpg, gt, episodic]
+  method: [cast, gt, episodic, stas, coma, sqddpg, qmix]   # cheapest first: a partial sweep compares
   n_predators: [3]
   variant: [linear, nonlinear]
   seed: [0, 1, 2]

@@ -3,7 +3,7 @@
 #   cast-rllib sweep tune_configs/figure3_n6.yaml
 name: figure3_n6
 grid:
-  method: [cast, stas, qmix, gt, episodic]
+  method: [cast, gt, episodic, stas, qmix]   # cheapest first: a partial sweep compares
   n_predators: [6]
   variant: [nonlinear]
   seed: [0, 1]
