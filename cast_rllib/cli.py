@@ -79,6 +79,17 @@ def _sweep(args: argparse.Namespace) -> int:
     from cast_rllib.tune import load_sweep, run_sweep
 
     sweep = load_sweep(args.config, _json_object(args.override, "--override"), args.set or ())
+    if args.skip_done:
+        from cast_rllib.report.results import finished_trials, load_results
+
+        done = finished_trials(load_results(*args.skip_done), sweep.iterations)
+        left = sweep.without(done).trials()
+        print(f"--skip-done: {len(sweep.trials()) - len(left)} of {len(sweep.trials())} "
+              f"trials finished in {' '.join(args.skip_done)}", file=sys.stderr)
+        if not left:
+            print(json.dumps({"experiment": sweep.name, "trials": 0, "errors": []}))
+            return 0
+        sweep = sweep.without(done)
     summary = run_sweep(sweep, storage_path=args.storage, mlflow_uri=args.mlflow_uri,
                         address=args.address, resume=args.resume)
     print(json.dumps(summary))
@@ -105,11 +116,12 @@ def _report(args: argparse.Namespace) -> int:
         import_results(load_results(*args.results), args.experiment, args.mlflow_uri)
     if args.export:  # the finished trials' histories, to commit (report.results)
         from cast_rllib.report.data import load_runs, select_runs
-        from cast_rllib.report.results import export_results
+        from cast_rllib.report.results import export_merged
 
         runs = select_runs(load_runs(args.experiment, args.mlflow_uri, keys=None)).runs
-        print(f"wrote {len(runs)} finished runs to "
-              f"{export_results(runs, args.export, source=args.experiment)}", file=sys.stderr)
+        path, kept = export_merged(runs, args.export, source=args.experiment)
+        print(f"wrote {len(runs)} finished runs of this store and {kept} kept from the file "
+              f"to {path}", file=sys.stderr)
     summary = build_report(args.experiment, args.out, tracking_uri=args.mlflow_uri,
                            ui_base=args.ui_base)
     print(json.dumps(summary))
@@ -192,6 +204,10 @@ def _add_sweep(sub) -> None:
                     help="tracking URI (default: sqlite file mlflow.db + mlartifacts/ here)")
     sw.add_argument("--storage", default="cast_runs", help="Tune storage (checkpoints; "
                     "default cast_runs)")
+    sw.add_argument("--skip-done", nargs="+", default=None, metavar="FILE.json.gz",
+                    help="leave out the trials that finished (all --iterations) in these "
+                    "committed results (report --export): a sweep that spans machines "
+                    "runs only the rest")
     sw.set_defaults(func=_sweep)
 
 

@@ -219,3 +219,53 @@ def test_committed_results_rebuild_the_report_in_a_fresh_store(tmp_path, capsys)
     assert main(["report", "--experiment", "rebuilt", "--out", str(tmp_path / "again"),
                  "--results", str(path), "--mlflow-uri", fresh]) == 2
     assert "already holds trial runs" in capsys.readouterr().err
+
+
+def _trial(method: str, seed: int, iterations: int, status: str = "FINISHED") -> RunData:
+    run = _run([1.0] * (iterations // 10), method=method, seed=seed)
+    run.history["training_iteration"] = (np.arange(1, iterations + 1),
+                                         np.arange(1, iterations + 1, dtype=float))
+    run.status = status
+    return run
+
+
+def test_a_sweep_spread_over_machines_skips_its_committed_trials_and_accumulates(
+        tmp_path, capsys) -> None:
+    """`sweep --skip-done FILE` leaves out the trials FILE holds finished at the sweep's
+    iterations (not a shorter or failed one); `report --export` into the same file keeps the
+    file's other trials, and refuses a file of another experiment."""
+    from cast_rllib.cli import main
+    from cast_rllib.report.results import export_merged, finished_trials
+    from cast_rllib.tune import load_sweep
+    from cast_rllib.tune.schema import parse_sweep
+
+    first = [_trial("gt", 0, 50), _trial("gt", 1, 40), _trial("episodic", 0, 50, "FAILED")]
+    path, kept = export_merged(first, tmp_path / "f.json.gz", source="fig")
+    assert kept == 0
+    done = finished_trials(load_results(path), iterations=50)
+    assert done == [{"method": "gt", "n_predators": 3, "variant": "nonlinear", "seed": 0,
+                     "sign": 1}]
+    sweep = parse_sweep({"name": "fig", "iterations": 50, "grid": {
+        "method": ["gt", "episodic"], "seed": [0, 1]}})
+    assert [(t["method"], t["seed"]) for t in sweep.without(done).trials()] == [
+        ("gt", 1), ("episodic", 0), ("episodic", 1)]
+    # a second sitting's trials go into the same file; its rerun of gt 1 replaces the old one
+    path, kept = export_merged([_trial("gt", 1, 50), _trial("episodic", 1, 50)], path,
+                               source="fig")
+    assert kept == 2  # gt 0 and the failed episodic 0
+    held = {(r.method, r.seed): r for r in load_results(path)}
+    assert sorted(held) == [("episodic", 0), ("episodic", 1), ("gt", 0), ("gt", 1)]
+    assert held[("gt", 1)].history["training_iteration"][1].max() == 50
+    with pytest.raises(ValueError, match="holds results of 'fig', not of 'other'"):
+        export_merged(first, path, source="other")
+    # the CLI: every trial done -> nothing starts (no Ray), exit 0
+    yaml_path = tmp_path / "fig.yaml"
+    yaml_path.write_text("name: fig\niterations: 50\ngrid: {method: [gt], seed: [0]}\n")
+    assert main(["sweep", str(yaml_path), "--skip-done", str(path),
+                 "--storage", str(tmp_path / "runs")]) == 0
+    assert "1 of 1 trials finished" in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()
+    assert load_sweep(yaml_path).without(done).skip
+    from cast_rllib.tune.errors import SweepConfigError
+    with pytest.raises(SweepConfigError, match=r"unknown key\(s\) \['skip'\]"):
+        parse_sweep({"name": "fig", "grid": {"method": ["gt"]}, "skip": []})

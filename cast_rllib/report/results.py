@@ -15,6 +15,7 @@ import json
 import math
 from collections.abc import Iterable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -57,6 +58,41 @@ def export_results(runs: Iterable[RunData], path: str | Path, *, source: str = "
     with gzip.open(path, "wt", encoding="utf-8") as fh:
         json.dump(doc, fh, separators=(",", ":"))
     return path
+
+
+def trial_key(run: RunData) -> tuple[str, int, str, int, int]:
+    """A run's trial: its axes (method, n_predators, variant, seed, sign)."""
+    return run.method, run.n_predators, run.variant, run.seed, run.sign
+
+
+def finished_trials(runs: Iterable[RunData], iterations: int) -> list[dict[str, Any]]:
+    """The axes of the ``runs`` that FINISHED after at least ``iterations`` training
+    iterations (what ``cast-rllib sweep --skip-done`` leaves out)."""
+    out = []
+    for run in runs:
+        _, done = run.curve("training_iteration")
+        if run.status == "FINISHED" and done.size and np.nanmax(done) >= iterations:
+            out.append(dict(zip(("method", "n_predators", "variant", "seed", "sign"),
+                                trial_key(run))))
+    return out
+
+
+def export_merged(runs: list[RunData], path: str | Path, *, source: str) -> tuple[Path, int]:
+    """``export_results`` of ``runs`` to ``path``, keeping the runs of an existing ``path``
+    (results of the same ``source``) whose trials ``runs`` lacks: one file accumulates a
+    sweep that ran over several machines (``sweep --skip-done``). Returns the path and the
+    number of runs kept from the old file."""
+    path = Path(path)
+    kept: list[RunData] = []
+    if path.exists():
+        with gzip.open(path, "rt", encoding="utf-8") as fh:
+            held = json.load(fh).get("source")
+        if held != source:
+            raise ValueError(f"{path} holds results of {held!r}, not of {source!r}: export "
+                             "to another file")
+        new = {trial_key(r) for r in runs}
+        kept = [r for r in load_results(path) if trial_key(r) not in new]
+    return export_results(kept + list(runs), path, source=source), len(kept)
 
 
 def load_results(*paths: str | Path) -> list[RunData]:

@@ -67,6 +67,8 @@ class SweepConfig:
     rllib: dict[str, Any] = field(default_factory=dict)
     env_config: dict[str, Any] = field(default_factory=dict)
     source: str = "<dict>"
+    # not a YAML key: trials finished elsewhere (``without``), left out of ``trials()``
+    skip: tuple[tuple[Any, ...], ...] = ()
 
     def trials(self) -> list[dict[str, Any]]:
         """The expanded grid: one dict of axis values per trial (sign collapsed to +1 for
@@ -79,10 +81,16 @@ class SweepConfig:
                 if trial["method"] in SIGNLESS:
                     trial["sign"] = 1
                 key = tuple(trial.values())
-                if key not in seen:
+                if key not in seen and key not in self.skip:
                     seen.add(key)
                     out.append(trial)
         return out
+
+    def without(self, done: Sequence[dict[str, Any]]) -> SweepConfig:
+        """This sweep less the trials in ``done`` (dicts of the ``AXES``, e.g. the finished
+        trials of committed results), so that a sweep spread over machines runs the rest."""
+        keys = {tuple(trial[a] for a in AXES) for trial in done}
+        return dataclasses.replace(self, skip=tuple(sorted(set(self.skip) | keys, key=str)))
 
     def trial_settings(self) -> dict[str, Any]:
         """The settings every trial shares (go into each trial's config)."""
@@ -91,7 +99,7 @@ class SweepConfig:
 
 def sweep_keys() -> list[str]:
     """The keys a sweep YAML may hold."""
-    return [f.name for f in dataclasses.fields(SweepConfig) if f.name != "source"]
+    return [f.name for f in dataclasses.fields(SweepConfig) if f.name not in ("source", "skip")]
 
 
 def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None,
@@ -119,7 +127,7 @@ def read_mapping(path: str | Path, what: str) -> dict[str, Any]:
 
 def parse_sweep(data: dict[str, Any], source: str = "<dict>") -> SweepConfig:
     fields = {f.name: f for f in dataclasses.fields(SweepConfig)} 
-    allowed = sorted(set(fields) - {"source"})
+    allowed = sorted(set(fields) - {"source", "skip"})
     unknown = sorted(set(data) - set(allowed))
     if unknown:
         raise SweepConfigError(f"{source}: unknown key(s) {unknown}; allowed: {allowed}")
