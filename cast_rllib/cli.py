@@ -82,14 +82,14 @@ def _sweep(args: argparse.Namespace) -> int:
     if args.skip_done:
         from cast_rllib.report.results import finished_trials, load_results
 
-        done = finished_trials(load_results(*args.skip_done), sweep.iterations)
-        left = sweep.without(done).trials()
-        print(f"--skip-done: {len(sweep.trials()) - len(left)} of {len(sweep.trials())} "
-              f"trials finished in {' '.join(args.skip_done)}", file=sys.stderr)
+        total = len(sweep.trials())
+        sweep = sweep.without(finished_trials(load_results(*args.skip_done), sweep.iterations))
+        left = len(sweep.trials())
+        print(f"--skip-done: {total - left} of {total} trials finished in "
+              f"{' '.join(args.skip_done)}", file=sys.stderr)
         if not left:
             print(json.dumps({"experiment": sweep.name, "trials": 0, "errors": []}))
             return 0
-        sweep = sweep.without(done)
     summary = run_sweep(sweep, storage_path=args.storage, mlflow_uri=args.mlflow_uri,
                         address=args.address, resume=args.resume)
     print(json.dumps(summary))
