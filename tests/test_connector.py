@@ -436,7 +436,8 @@ def test_the_connectors_batches_carry_the_next_observation() -> None:
 def test_the_connector_owns_the_fit_budget(method: str, inv: int) -> None:
     """trans_steps, inv_steps and fit_batch_size go to every fit (the warm-up fit's updates
     first; 0 Phi_inv updates for a model without one); a budget key (or the sign) among the
-    decomposer options names the reward-redistribution key that owns it."""
+    decomposer options names the reward-redistribution key that owns it; unset, STAS's are
+    the STAS code's (50 updates of 256 episodes), the others' 80 of 64."""
     from cast_rllib.connectors import RedistributionConfig
 
     piece = RewardRedistribution(config={"method": method, "trans_steps": 5, "inv_steps": 7,
@@ -450,6 +451,9 @@ def test_the_connector_owns_the_fit_budget(method: str, inv: int) -> None:
                        ("inv_steps", "inv_steps"), ("sign", "sign")):
         with pytest.raises(ValueError, match=f"sets '{key}'.*key '{owner}' instead"):
             RedistributionConfig(method=method, decomposer={key: 1})
+    default = RedistributionConfig(method=method)  # unset: the method's own budget
+    assert (default.trans_steps, default.fit_batch_size) == ((50, 256) if method == "stas"
+                                                             else (80, 64))
 
 
 @pytest.mark.parametrize("method, options, match", [

@@ -72,16 +72,16 @@ def test_dropout_is_on_in_training_and_off_at_inference() -> None:
     assert model.config.dropout == 0.5 and model.config.coalitions == "bernoulli"
     model.fit(batch, trans_steps=2, batch_size=16)
     inp = model._inputs(batch, np.arange(8))
-    masks = model._eval_masks
+    masks, orders = model._eval_masks, model._eval_orders
     model.net.train()
     with torch.no_grad():
-        a, b = (model.net(inp.x, inp.a, inp.m, masks) for _ in range(2))
+        a, b = (model.net(inp.x, inp.a, inp.m, masks, orders) for _ in range(2))
     assert not torch.equal(a, b)  # dropout samples in training
     out = model.redistribute(batch)  # sets eval mode itself
     assert not model.net.training
     np.testing.assert_array_equal(out, model.redistribute(batch))
     with torch.no_grad():
-        c, d = (model.net(inp.x, inp.a, inp.m, masks) for _ in range(2))
+        c, d = (model.net(inp.x, inp.a, inp.m, masks, orders) for _ in range(2))
     assert torch.equal(c, d)
 
 
@@ -134,7 +134,7 @@ def test_the_budget_is_fits_and_older_states_load() -> None:
     the fields an earlier STASConfig had (budget, sign, selection: never read) loads; a
     removed key in a new config names where the setting went."""
     batch, _ = synthetic_batch(40, seed=3, **SIZES)
-    model = STASModel(_config())
+    model = STASModel(_config(form="skip"))  # the network of states saved before ``form``
     with pytest.raises(ValueError, match="stas has no Phi_inv"):
         model.fit(batch, trans_steps=2, inv_steps=3)
     model.fit(batch, trans_steps=2, batch_size=16)
@@ -143,9 +143,11 @@ def test_the_budget_is_fits_and_older_states_load() -> None:
     state["config"].update(sign=-1, batch_size=256, steps=50, val_fraction=0.0,
                            val_max_episodes=None, use_next_obs=False, align_agents=True,
                            obs_norm_eps=1e-4, obs_vector_eps=1e-3)
-    for key in ("coalitions", "dropout"):  # added since: an older state has neither
+    for key in ("coalitions", "dropout", "form"):  # added since: an older state has none
         del state["config"][key]
-    clone = STASModel(_config(seed=5))
+    with pytest.raises(ValueError, match="saved form='skip' differs from this model's 'code'"):
+        STASModel(_config(seed=5)).load_state_dict(state)
+    clone = STASModel(_config(seed=5, form="skip"))
     clone.load_state_dict(state)
     np.testing.assert_array_equal(clone.redistribute(batch), model.redistribute(batch))
     state["config"]["use_next_obs"] = True
@@ -153,3 +155,32 @@ def test_the_budget_is_fits_and_older_states_load() -> None:
         clone.load_state_dict(state)
     with pytest.raises(ValueError, match="no 'steps' any more.*trans_steps"):
         STASConfig.from_dict({"obs_dim": 8, "n_actions": 5, "n_agents": 3, "steps": 5})
+
+
+def test_the_code_form_averages_inference_over_every_agent_order() -> None:
+    """The STAS code's network adds an agent embedding of a random agent order at every
+    forward pass: training draws one order per update, inference averages over all N! (here
+    6) orders, so it is deterministic and the same for any caller's RNG state."""
+    batch, _ = synthetic_batch(40, seed=3, **SIZES)
+    model = STASModel(_config())
+    assert model.config.form == "code"
+    assert sorted(map(tuple, model._eval_orders.tolist())) == sorted(
+        itertools.permutations(range(3)))
+    assert STASModel(_config(n_agents=5))._eval_orders.shape == (8, 5)  # drawn beyond N!=8
+    assert STASModel(_config(form="skip"))._eval_orders.shape == (1, 3)  # reads none
+    drawn = {tuple(model._training_orders()[0].tolist()) for _ in range(40)}
+    assert len(drawn) > 3  # a fresh order per update
+    model.fit(batch, trans_steps=3, batch_size=16)
+    out = model.redistribute(batch)
+    torch.manual_seed(123)
+    np.testing.assert_array_equal(out, model.redistribute(batch))
+    inp = model._inputs(batch, np.arange(8))
+    with torch.no_grad():  # the average over the orders, not one order's output
+        one = model.net(inp.x, inp.a, inp.m, model._eval_masks, model._eval_orders[:1])
+        every = model.net(inp.x, inp.a, inp.m, model._eval_masks, model._eval_orders)
+        mean = torch.stack([model.net(inp.x, inp.a, inp.m, model._eval_masks, o[None])
+                            for o in model._eval_orders]).mean(dim=0)
+    assert not torch.allclose(one, every)
+    torch.testing.assert_close(every, mean)
+    with pytest.raises(ValueError, match="STASConfig.form"):
+        _config(form="stas")

@@ -27,6 +27,11 @@ REWARD_MAPS = ("none", "rank_gauss", "r_tilde", "transformed")
 # steps at 2000 per iteration); every other method keeps its own scale. Decision "reward-map".
 DEFAULT_REWARD_MAPS: dict[str, tuple[str, tuple[int, int] | None]] = {
     "cast": ("transformed", (400, 500))}
+# The fit budget of a method whose trans_steps / fit_batch_size are not set: (updates per fit,
+# episodes per minibatch). CAST's (and CAST-L's, CA-T's) 80 of 64 (decision "fit-budget");
+# STAS the STAS code's 50 of 256 (STAS/configs/STAS_MPE.py:27,33; decision "stas-network").
+DEFAULT_FIT_BUDGET = (80, 64)
+METHOD_FIT_BUDGETS: dict[str, tuple[int, int]] = {"stas": (50, 256)}
 DEFAULT_FIT_EVERY = 10  # iterations between fits up to N = 10 agents (decision "fit-budget")
 
 
@@ -55,8 +60,9 @@ class RedistributionConfig:
     # so that a fit (its cost grows with N) fits in the window; decision "fit-budget".
     fit_every: int | None = None
     # Phi_trans / Phi_inv updates per fit (Table A3: 50 / 60); ours 80 / 30, the same cost,
-    # more of it on the model of Q; decision "fit-budget".
-    trans_steps: int = 80
+    # more of it on the model of Q; decision "fit-budget". None: the method's
+    # (METHOD_FIT_BUDGETS: STAS 50, the STAS code's; else 80).
+    trans_steps: int | None = None
     inv_steps: int = 30
     # Warm-up fit (ours; the paper's code base waits for a full buffer before PPO's first
     # update): the first fit's Phi_trans / Phi_inv updates (None: trans_steps / inv_steps), on
@@ -89,8 +95,8 @@ class RedistributionConfig:
     env_obs_vectors: bool = True
     # Episodes per minibatch of each fit. Paper I.4: 512; ours 64, so that a fit's 110 updates
     # fit in the fit_every window on the core that sampling leaves idle (decision
-    # "fit-budget").
-    fit_batch_size: int = 64
+    # "fit-budget"). None: the method's (METHOD_FIT_BUDGETS: STAS 256, the STAS code's).
+    fit_batch_size: int | None = None
     checkpoint_buffer: bool = True  # put the buffer in checkpoints (exact resume)
     # Background fits (decision "background-fit"): the fit started at iteration k runs in a
     # FitWorker Ray actor on a copy of the buffer as of iteration k -- on the core that
@@ -126,6 +132,9 @@ class RedistributionConfig:
                 f"set the reward-redistribution key {OWNED_KEYS[key]!r} instead" for key in owned))
         check_method(self.method)
         check_decomposer_options(self.method, self.decomposer)
+        steps, episodes = METHOD_FIT_BUDGETS.get(self.method, DEFAULT_FIT_BUDGET)
+        self.trans_steps = steps if self.trans_steps is None else self.trans_steps
+        self.fit_batch_size = episodes if self.fit_batch_size is None else self.fit_batch_size
         if self.sign not in (1, -1):
             raise ValueError(f"sign must be +1 or -1, got {self.sign!r}")
         if int(self.fit_batch_size) < 1:

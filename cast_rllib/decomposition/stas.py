@@ -4,32 +4,37 @@ STAS assumes the return is a *linear* sum of individual rewards over agents and 
 ``Q = sum_t sum_n r_hat_t^n``; the loss is ``E (Q - sum_t sum_n r_hat)^2`` over real steps
 (the target is Q itself, not N * Q).
 
-Architecture (per :class:`STASConfig`):
+Architecture (``form = "code"``, :class:`STASNetwork`: the STAS code's,
+``STAS/models/reward_model/mard/``):
 
 1. each agent-step is embedded from (standardised observation, one-hot action) plus a learned
-   time-position and agent embedding;
+   time-position embedding;
 2. a causal transformer runs over time separately for every (episode, agent), with a causal
    mask and a key-padding mask built per (episode, agent) from the episode's real steps;
-3. a Shapley attention block mixes agents within a step: agent n attends (single-head) only
-   to its coalition (a set of the other agents, and itself) and the outputs are averaged over
-   ``n_coalitions`` sampled coalitions per training step. ``coalitions = "bernoulli"`` (the
-   STAS code, ``STAS/models/reward_model/mard/mard.py:19-24,39-44``): each agent's coalition
-   holds every other agent with probability 0.5, independently (a uniform average over the
-   subsets of the others); ``"permutation"``: the agents before n in a random ordering (the
-   Shapley weighting of coalitions; ours before);
-4. a linear head on ``[shapley output, temporal output, step embedding]`` (a skip connection
-   that keeps the step's own input in reach) gives ``r_hat[b, t, n]``.
+3. a Shapley attention block mixes agents within a step: an agent embedding of a random order
+   of the agents is added, and agent n attends (multi-head, its own query projection) only to
+   its coalition (a set of the other agents, and itself); the projected outputs are averaged
+   over ``n_coalitions`` sampled coalitions per training step. ``coalitions = "bernoulli"``
+   (the STAS code, ``mard.py:19-24,39-44``): each agent's coalition holds every other agent
+   with probability 0.5, independently (a uniform average over the subsets of the others);
+   ``"permutation"``: the agents before n in a random ordering (the Shapley weighting of
+   coalitions; ours before);
+4. a linear head on the Shapley output gives ``r_hat[b, t, n]``.
+
+``form = "skip"`` (:class:`STASSkipNetwork`) is this module's earlier network, which states
+saved before ``form`` existed have: decision "stas-network" lists how it differs and what
+that did to the ranking.
 
 Dropout (``dropout``, the STAS code's ``emb_dropout`` 0.5, ``mard.py:51,71-72``) is where the
 STAS code applies it, not on the input embedding: the attention weights, the attention output
 and the feed-forward output of every temporal layer and of the Shapley block
 (``STAS/models/reward_model/mard/modules.py:16-18,52-54,81,105-107,136,156,185``).
 
-Inference is deterministic (eval mode: no dropout; the reference code samples coalitions there
-too): with ``N <= exact_shapley_max_agents`` the average is exact, over *all* N! permutations
-or all ``2^(N-1)`` subsets of the others (the expectation over the Bernoulli masks), otherwise
-over ``eval_coalitions`` coalitions drawn once from a fixed seed (``eval_seed``) and reused on
-every call.
+Inference is deterministic (eval mode: no dropout; the reference code samples coalitions and
+agent orders there too): with ``N <= exact_shapley_max_agents`` the average is exact, over
+*all* N! permutations or all ``2^(N-1)`` subsets of the others (the expectation over the
+Bernoulli masks), otherwise over ``eval_coalitions`` coalitions drawn once from a fixed seed
+(``eval_seed``) and reused on every call; likewise over the agent orders (``eval_orders``).
 """
 
 from __future__ import annotations
@@ -64,6 +69,7 @@ REMOVED: dict[str, tuple[Any, str]] = {
     "val_max_episodes": (ANY, "it was never read"),
 }
 COALITIONS = ("bernoulli", "permutation")  # STASConfig.coalitions
+FORMS = ("code", "skip")  # STASConfig.form: STASNetwork, STASSkipNetwork
 
 
 @dataclass
@@ -83,18 +89,25 @@ class STASConfig:
     # (ours before; a state saved without this key loads with the default).
     coalitions: str = "bernoulli"
     dropout: float = 0.5  # STAS code's emb_dropout (mard.py:51,71-72); where: module docstring
+    # "code": the STAS code's network (STASNetwork); "skip": ours before (STASSkipNetwork),
+    # the form of a state saved without this key. Decision "stas-network".
+    form: str = "code"
     lr: float = 5e-4
     weight_decay: float = 1e-5
     max_len: int = 128  # ours: longest episode supported by the time embedding
     exact_shapley_max_agents: int = 5  # ours: the exact coalition average at inference to this N
     eval_coalitions: int = 32  # ours: fixed sampled coalitions at inference beyond it
+    # ours: the agent orders of the code form's agent embedding that inference averages over:
+    # all N! while N! <= eval_orders (N <= 3), else eval_orders drawn once from eval_seed
+    eval_orders: int = 8
     eval_seed: int = 12345  # ours
     obs_vectors: tuple[tuple[int, int], ...] = ()  # ours: as CASTConfig.obs_vectors
     stats_episodes: int = 1024  # ours: sets the per-agent offsets; decision "align-agents"
 
     def __post_init__(self) -> None:
         for name in ("obs_dim", "n_actions", "n_agents", "embed_dim", "n_layers", "n_heads",
-                     "n_coalitions", "max_len", "eval_coalitions", "stats_episodes"):
+                     "n_coalitions", "max_len", "eval_coalitions", "eval_orders",
+                     "stats_episodes"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"STASConfig.{name} must be a positive integer, got {value!r}")
@@ -103,6 +116,8 @@ class STASConfig:
         if self.coalitions not in COALITIONS:
             raise ValueError(f"STASConfig.coalitions must be one of {COALITIONS}, "
                              f"got {self.coalitions!r}")
+        if self.form not in FORMS:
+            raise ValueError(f"STASConfig.form must be one of {FORMS}, got {self.form!r}")
         if isinstance(self.dropout, bool) or not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"STASConfig.dropout must be in [0, 1), got {self.dropout!r}")
         self.obs_vectors = check_obs_vectors(self.obs_vectors, self.obs_dim, "STASConfig")
@@ -115,7 +130,9 @@ class STASConfig:
 
     @classmethod
     def from_saved(cls, values: dict[str, Any]) -> "STASConfig":
-        """The config of a saved state, migrated as :meth:`CASTConfig.from_saved`."""
+        """The config of a saved state, migrated as :meth:`CASTConfig.from_saved`; a state
+        saved before ``form`` existed has the earlier network (``"skip"``)."""
+        values = {"form": "skip", **values}
         return cls.from_dict(without_removed(values, REMOVED, "STASConfig", saved=True))
 
     def to_dict(self) -> dict[str, Any]:
@@ -153,39 +170,116 @@ def all_subset_masks(n_agents: int) -> torch.Tensor:
     return masks
 
 
+def _temporal(cfg: STASConfig, d_ff: int, activation: str,
+              layer_norm_eps: float) -> nn.TransformerEncoder:
+    """The causal transformer over time. Dropout on the attention weights, the attention
+    output and the feed-forward output (dropout1, dropout2); the STAS code has none inside its
+    feed-forward block (modules.py:178-186), so torch's there (``layer.dropout``) is removed."""
+    layer = nn.TransformerEncoderLayer(cfg.embed_dim, cfg.n_heads, dim_feedforward=d_ff,
+                                       dropout=cfg.dropout, activation=activation,
+                                       layer_norm_eps=layer_norm_eps, batch_first=True)
+    layer.dropout = nn.Identity()
+    return nn.TransformerEncoder(layer, cfg.n_layers, enable_nested_tensor=False)
+
+
+def _run_temporal(temporal: nn.TransformerEncoder, h: torch.Tensor,
+                  m: torch.Tensor) -> torch.Tensor:
+    """``h [B,T,N,E]`` through ``temporal`` separately for every (episode, agent), with a
+    causal mask and a key-padding mask of the episode's real steps ``m [B,T]``."""
+    b, t, n, _ = h.shape
+    seq = h.permute(0, 2, 1, 3).reshape(b * n, t, -1)
+    causal = torch.triu(torch.ones(t, t, dtype=torch.bool, device=h.device),
+                        diagonal=1)  # True = hidden
+    padding = (m <= 0)[:, None, :].expand(b, n, t).reshape(b * n, t)
+    seq = temporal(seq, mask=causal, src_key_padding_mask=padding)
+    return seq.reshape(b, n, t, -1).permute(0, 2, 1, 3)  # [B, T, N, E]
+
+
 class STASNetwork(nn.Module):
+    """The STAS code's network (``form = "code"``, ``STAS/models/reward_model/mard/``):
+
+    * ``state_emb(o) + action_emb(a) + pos_embedding(t)`` (mard.py:64-69,83-84; one linear
+      on [o, one-hot a] here), no agent embedding before the temporal layers;
+    * ``n_layers`` causal post-LN transformer layers over time per agent, feed-forward width
+      ``embed_dim`` with GELU, LayerNorm eps 1e-12 (mard.py:71, modules.py:7-33,165-186;
+      torch's layer adds the input, not the attention output, before the second norm);
+    * the Shapley block (mard.py:8-47, modules.py:86-137): an agent embedding of a random
+      order of the agents is added (one order per forward pass, mard.py:33-36); multi-head
+      attention among the agents with one query projection per agent (modules.py:102,117)
+      and shared keys and values, restricted to each coalition mask, its output projected
+      and dropped out (modules.py:135-136), and averaged over the coalitions;
+    * a linear head on the Shapley output (mard.py:73,91) gives ``r_hat[b, t, n]``.
+    """
+
+    def __init__(self, cfg: STASConfig, feat_dim: int) -> None:
+        super().__init__()
+        e, n = cfg.embed_dim, cfg.n_agents
+        self.n_heads = cfg.n_heads
+        self.inp = nn.Linear(feat_dim + cfg.n_actions, e)
+        self.time = nn.Embedding(cfg.max_len, e)
+        self.agent = nn.Embedding(n, e)
+        self.temporal = _temporal(cfg, d_ff=e, activation="gelu", layer_norm_eps=1e-12)
+        self.q_weight = nn.Parameter(torch.stack([nn.Linear(e, e).weight.detach()
+                                                  for _ in range(n)]))  # [N, E_out, E_in]
+        self.q_bias = nn.Parameter(torch.zeros(n, e))
+        self.k, self.v, self.out = nn.Linear(e, e), nn.Linear(e, e), nn.Linear(e, e)
+        self.attn_dropout, self.out_dropout = nn.Dropout(cfg.dropout), nn.Dropout(cfg.dropout)
+        self.head = nn.Linear(e, 1)
+
+    def shapley(self, h: torch.Tensor, masks: torch.Tensor) -> torch.Tensor:
+        """``h [B,T,N,E]`` (agent embedding added), coalition masks ``[K,N,N]`` -> the
+        coalition-averaged Shapley output ``[B,T,N,E]``."""
+        b, t, n, e = h.shape
+        heads, d = self.n_heads, e // self.n_heads
+        q = (torch.einsum("btne,nfe->btnf", h, self.q_weight) + self.q_bias).view(b, t, n,
+                                                                                  heads, d)
+        k, v = self.k(h).view(b, t, n, heads, d), self.v(h).view(b, t, n, heads, d)
+        scores = torch.einsum("btnhd,btmhd->bthnm", q, k) / math.sqrt(d)
+        scores = scores[:, :, None].masked_fill(~masks[None, None, :, None], float("-inf"))
+        weights = torch.softmax(scores, dim=-1)  # [B, T, K, H, N, N]
+        if self.training and self.out_dropout.p > 0:  # each coalition's output dropped apart
+            per = torch.einsum("btkhnm,btmhd->btknhd", self.attn_dropout(weights), v)
+            return self.out_dropout(self.out(per.reshape(b, t, -1, n, e))).mean(dim=2)
+        ctx = torch.einsum("btkhnm,btmhd->btnhd", weights, v) / masks.shape[0]
+        return self.out(ctx.reshape(b, t, n, e))  # the same average, linear in the context
+
+    def forward(self, x: torch.Tensor, a: torch.Tensor, m: torch.Tensor, masks: torch.Tensor,
+                orders: torch.Tensor) -> torch.Tensor:
+        """``x [B,T,N,F]``, ``a [B,T,N,A]``, ``m [B,T]``, coalition masks ``[K,N,N]``, agent
+        orders ``[P,N]`` of the agent embedding (the output is averaged over them) ->
+        ``r_hat [B,T,N]``."""
+        t = x.shape[1]
+        h = self.inp(torch.cat([x, a], dim=-1)) + self.time.weight[:t][None, :, None, :]
+        h = _run_temporal(self.temporal, h, m)
+        out = [self.head(self.shapley(h + self.agent.weight[order][None, None], masks))
+               for order in orders]
+        return torch.stack(out).mean(dim=0).squeeze(-1)
+
+
+class STASSkipNetwork(nn.Module):
+    """The earlier form (``form = "skip"``, ours), kept so that its saved states load: a fixed
+    agent embedding added before the temporal layers (feed-forward width ``2 * embed_dim``,
+    ReLU), a single-head Shapley block with shared projections and no output projection, and
+    the head on ``[shapley output, temporal output, step embedding]``."""
+
     def __init__(self, cfg: STASConfig, feat_dim: int) -> None:
         super().__init__()
         e = cfg.embed_dim
         self.inp = nn.Linear(feat_dim + cfg.n_actions, e)
         self.time = nn.Embedding(cfg.max_len, e)
         self.agent = nn.Embedding(cfg.n_agents, e)
-        # Dropout on the attention weights, the attention output and the feed-forward output
-        # (dropout1, dropout2); the STAS code has none inside its feed-forward block
-        # (modules.py:178-186), so torch's there (``layer.dropout``) is removed.
-        layer = nn.TransformerEncoderLayer(e, cfg.n_heads, dim_feedforward=2 * e,
-                                           dropout=cfg.dropout, batch_first=True)
-        layer.dropout = nn.Identity()
-        self.temporal = nn.TransformerEncoder(layer, cfg.n_layers, enable_nested_tensor=False)
+        self.temporal = _temporal(cfg, d_ff=2 * e, activation="relu", layer_norm_eps=1e-5)
         self.q, self.k, self.v = nn.Linear(e, e), nn.Linear(e, e), nn.Linear(e, e)
-        # The Shapley block's: on its attention weights and on each coalition's output before
-        # the average (modules.py:136,156; mard.py:39-44).
         self.attn_dropout, self.out_dropout = nn.Dropout(cfg.dropout), nn.Dropout(cfg.dropout)
         self.head = nn.Linear(3 * e, 1)
 
-    def forward(self, x: torch.Tensor, a: torch.Tensor, m: torch.Tensor,
-                masks: torch.Tensor) -> torch.Tensor:
-        """``x [B,T,N,F]``, ``a [B,T,N,A]``, ``m [B,T]``, coalition masks ``[K,N,N]`` ->
-        ``r_hat [B,T,N]``."""
-        b, t, n, _ = x.shape
+    def forward(self, x: torch.Tensor, a: torch.Tensor, m: torch.Tensor, masks: torch.Tensor,
+                orders: torch.Tensor | None = None) -> torch.Tensor:
+        """As :meth:`STASNetwork.forward`; ``orders`` is not read (no agent-order embedding)."""
+        t = x.shape[1]
         h0 = self.inp(torch.cat([x, a], dim=-1))
-        h = h0 + self.time.weight[:t][None, :, None, :] + self.agent.weight[None, None, :, :]
-        seq = h.permute(0, 2, 1, 3).reshape(b * n, t, -1)
-        causal = torch.triu(torch.ones(t, t, dtype=torch.bool, device=x.device),
-                            diagonal=1)  # True = hidden
-        padding = (m <= 0)[:, None, :].expand(b, n, t).reshape(b * n, t)
-        seq = self.temporal(seq, mask=causal, src_key_padding_mask=padding)
-        h = seq.reshape(b, n, t, -1).permute(0, 2, 1, 3)  # [B, T, N, E]
+        h = _run_temporal(self.temporal, h0 + self.time.weight[:t][None, :, None, :]
+                          + self.agent.weight[None, None, :, :], m)
         q, k, v = self.q(h), self.k(h), self.v(h)
         scores = torch.einsum("btne,btme->btnm", q, k) / math.sqrt(h.shape[-1])
         scores = scores[:, :, None].masked_fill(~masks[None, None], float("-inf"))  # [B,T,K,N,N]
@@ -198,6 +292,9 @@ class STASNetwork(nn.Module):
         return self.head(torch.cat([z, h, h0], dim=-1)).squeeze(-1)
 
 
+NETWORKS = {"code": STASNetwork, "skip": STASSkipNetwork}
+
+
 class STASModel(DecomposerBase):
     """The STAS reward decomposer (``method = "stas"``) under the ``RewardDecomposer`` protocol."""
 
@@ -208,12 +305,13 @@ class STASModel(DecomposerBase):
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed)
             # fit() trains, then evaluates again
-            self.net = STASNetwork(config, self.features.n_features).eval()
+            self.net = NETWORKS[config.form](config, self.features.n_features).eval()
         self.opt = torch.optim.Adam(self.net.parameters(), lr=config.lr,
                                     weight_decay=config.weight_decay)
         self.updates = 0
         self.agent_shift = np.zeros(config.n_agents)
         self._eval_masks = self._inference_masks()
+        self._eval_orders = self._inference_orders()
 
     def _inference_masks(self) -> torch.Tensor:
         """The fixed coalitions of inference: exact up to ``exact_shapley_max_agents``, else
@@ -230,6 +328,26 @@ class STASModel(DecomposerBase):
             perms = torch.stack([torch.randperm(n, generator=gen)
                                  for _ in range(c.eval_coalitions)])
         return coalition_masks(perms)
+
+    def _inference_orders(self) -> torch.Tensor:
+        """``[P, N]``: the agent orders inference averages the code form's output over (all
+        N! up to ``eval_orders``, else ``eval_orders`` drawn from ``eval_seed``); one, the
+        identity, for the skip form, which reads none."""
+        c, n = self.config, self.config.n_agents
+        if c.form == "skip":
+            return torch.arange(n)[None]
+        if math.factorial(n) <= c.eval_orders:
+            return torch.tensor(list(itertools.permutations(range(n))), dtype=torch.long)
+        gen = torch.Generator().manual_seed(c.eval_seed + 1)
+        return torch.stack([torch.randperm(n, generator=gen) for _ in range(c.eval_orders)])
+
+    def _training_orders(self) -> torch.Tensor:
+        """``[1, N]``: a fresh random agent order for one training step (the STAS code
+        shuffles the agent embedding at every forward pass, mard.py:33-36)."""
+        n = self.config.n_agents
+        if self.config.form == "skip":
+            return torch.arange(n)[None]
+        return torch.randperm(n, generator=self.torch_gen)[None]
 
     @contextlib.contextmanager
     def _seeded_dropout(self) -> Iterator[None]:
@@ -272,7 +390,9 @@ class STASModel(DecomposerBase):
         loss = float("nan")
         with self._seeded_dropout():
             for inp in self._minibatches(batch, idx, steps, batch_size):
-                pred = (self.net(inp.x, inp.a, inp.m, self._training_masks().to(self.device))
+                masks = self._training_masks().to(self.device)
+                orders = self._training_orders().to(self.device)
+                pred = (self.net(inp.x, inp.a, inp.m, masks, orders)
                         * inp.m[..., None]).sum(dim=(1, 2))
                 loss_t = ((inp.q - pred) ** 2).mean()
                 self.opt.zero_grad(set_to_none=True)
@@ -282,9 +402,9 @@ class STASModel(DecomposerBase):
                 loss = float(loss_t.detach())
         self.net.eval()  # per-agent offsets summing to 0 (decision "align-agents")
         sample = np.sort(self.rng.permutation(batch.n_episodes)[: self.config.stats_episodes])
-        masks = self._eval_masks.to(self.device)
+        masks, orders = self._eval_masks.to(self.device), self._eval_orders.to(self.device)
         raw = self._map(batch.select(sample),
-                        lambda inp: self.net(inp.x, inp.a, inp.m, masks), chunk=128)
+                        lambda inp: self.net(inp.x, inp.a, inp.m, masks, orders), chunk=128)
         means = raw[batch.mask[sample]].mean(axis=0)
         self.agent_shift = means.mean() - means
         return {"loss_trans": loss}
@@ -295,8 +415,8 @@ class STASModel(DecomposerBase):
         self.net.eval()  # no dropout at inference
         scale, base = self._q_scale(), self._step_baseline()
         shift = torch.as_tensor(self.agent_shift, dtype=torch.float32, device=self.device)
-        masks = self._eval_masks.to(self.device)
-        return self._map(batch, lambda inp: (self.net(inp.x, inp.a, inp.m, masks)
+        masks, orders = self._eval_masks.to(self.device), self._eval_orders.to(self.device)
+        return self._map(batch, lambda inp: (self.net(inp.x, inp.a, inp.m, masks, orders)
                                              + shift) * scale + base, chunk=128)
 
     def redistribute(self, batch: TrajectoryBatch) -> np.ndarray:
@@ -315,7 +435,7 @@ class STASModel(DecomposerBase):
 
     def _load_state(self, state: dict[str, Any]) -> None:
         self._load_base_state(state, ("obs_dim", "n_actions", "n_agents", "embed_dim",
-                                      "n_layers", "n_heads", "max_len", "obs_vectors"))
+                                      "n_layers", "n_heads", "max_len", "obs_vectors", "form"))
         self.net.load_state_dict(state["net"])
         self.opt.load_state_dict(state["opt"])
         self.updates = state["updates"]
