@@ -24,8 +24,9 @@ def _config(**kw) -> STASConfig:
 
 
 def test_linear_decomposition_recovery() -> None:
-    """Identity mixture; seed 0 reaches Spearman ~0.91 and R^2 ~0.85 after 1200 updates with
-    the STAS code's dropout 0.5 and Bernoulli coalitions (without them, ~0.8 and ~0.9)."""
+    """Identity mixture; seed 0 reaches Spearman ~0.91 and R^2 ~0.88 after 1200 updates with
+    the STAS code's network, dropout 0.5 and Bernoulli coalitions (the earlier network: ~0.91
+    and ~0.85)."""
     train, _ = synthetic_batch(3000, mixture="identity", seed=0, **SIZES)
     test, truth = synthetic_batch(500, mixture="identity", seed=1, **SIZES)
     model = STASModel(_config())
