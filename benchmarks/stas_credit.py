@@ -21,20 +21,21 @@ import time
 
 import numpy as np
 import torch
-from scipy.stats import spearmanr
 
 from cast_rllib.decomposition import STASConfig, STASModel
+from cast_rllib.decomposition.metrics import spearman
 from cast_rllib.envs.episodes import collect_env_episodes
 
 
 def credit_spearman(pred: np.ndarray, true: np.ndarray, mask: np.ndarray
                     ) -> tuple[float, float, float]:
-    """(pooled, within a step, of the step sums) Spearman of ``pred`` and ``true`` [B,T,N]."""
-    p, t = pred[mask], true[mask]  # [steps, N]
-    pooled = spearmanr(p.ravel(), t.ravel())[0]
-    within = spearmanr((p - p.mean(1, keepdims=True)).ravel(),
-                       (t - t.mean(1, keepdims=True)).ravel())[0]
-    return float(pooled), float(within), float(spearmanr(p.sum(1), t.sum(1))[0])
+    """(pooled, within a step, of the step sums) Spearman of ``pred`` and ``true`` [B,T,N]
+    over the real steps ``mask`` [B,T]."""
+    def centred(x: np.ndarray) -> np.ndarray:
+        return x - x.mean(axis=-1, keepdims=True)
+
+    return (float(spearman(pred, true, mask)), float(spearman(centred(pred), centred(true), mask)),
+            float(spearman(pred.sum(-1, keepdims=True), true.sum(-1, keepdims=True), mask)))
 
 
 def main() -> None:

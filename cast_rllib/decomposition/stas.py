@@ -146,6 +146,15 @@ def coalition_masks(perms: torch.Tensor) -> torch.Tensor:
     return position[..., None, :] <= position[..., :, None]
 
 
+def agent_orders(n_agents: int, count: int | None = None,
+                 generator: torch.Generator | None = None) -> torch.Tensor:
+    """``[P, N]`` orderings of the agents: all ``N!`` (``count=None``), else ``count`` drawn
+    from ``generator``."""
+    if count is None:
+        return torch.tensor(list(itertools.permutations(range(n_agents))), dtype=torch.long)
+    return torch.stack([torch.randperm(n_agents, generator=generator) for _ in range(count)])
+
+
 def bernoulli_masks(n_agents: int, samples: int,
                     generator: torch.Generator | None = None) -> torch.Tensor:
     """``[K, N, N]`` bool: every agent's coalition holds each other agent with probability 0.5,
@@ -321,13 +330,8 @@ class STASModel(DecomposerBase):
         if c.coalitions == "bernoulli":
             return all_subset_masks(n) if exact else bernoulli_masks(
                 n, c.eval_coalitions, torch.Generator().manual_seed(c.eval_seed))
-        if exact:
-            perms = torch.tensor(list(itertools.permutations(range(n))), dtype=torch.long)
-        else:
-            gen = torch.Generator().manual_seed(c.eval_seed)
-            perms = torch.stack([torch.randperm(n, generator=gen)
-                                 for _ in range(c.eval_coalitions)])
-        return coalition_masks(perms)
+        return coalition_masks(agent_orders(n) if exact else agent_orders(
+            n, c.eval_coalitions, torch.Generator().manual_seed(c.eval_seed)))
 
     def _inference_orders(self) -> torch.Tensor:
         """``[P, N]``: the agent orders inference averages the code form's output over (all
@@ -337,9 +341,8 @@ class STASModel(DecomposerBase):
         if c.form == "skip":
             return torch.arange(n)[None]
         if math.factorial(n) <= c.eval_orders:
-            return torch.tensor(list(itertools.permutations(range(n))), dtype=torch.long)
-        gen = torch.Generator().manual_seed(c.eval_seed + 1)
-        return torch.stack([torch.randperm(n, generator=gen) for _ in range(c.eval_orders)])
+            return agent_orders(n)
+        return agent_orders(n, c.eval_orders, torch.Generator().manual_seed(c.eval_seed + 1))
 
     def _training_orders(self) -> torch.Tensor:
         """``[1, N]``: a fresh random agent order for one training step (the STAS code
@@ -347,7 +350,7 @@ class STASModel(DecomposerBase):
         n = self.config.n_agents
         if self.config.form == "skip":
             return torch.arange(n)[None]
-        return torch.randperm(n, generator=self.torch_gen)[None]
+        return agent_orders(n, 1, self.torch_gen)
 
     @contextlib.contextmanager
     def _seeded_dropout(self) -> Iterator[None]:
@@ -371,8 +374,7 @@ class STASModel(DecomposerBase):
         c = self.config
         if c.coalitions == "bernoulli":
             return bernoulli_masks(c.n_agents, c.n_coalitions, self.torch_gen)
-        return coalition_masks(torch.stack([torch.randperm(c.n_agents, generator=self.torch_gen)
-                                            for _ in range(c.n_coalitions)]))
+        return coalition_masks(agent_orders(c.n_agents, c.n_coalitions, self.torch_gen))
 
     def fit(self, batch: TrajectoryBatch, *, trans_steps: int = STEPS, inv_steps: int = 0,
             batch_size: int = BATCH_SIZE) -> dict[str, float]:
