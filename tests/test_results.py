@@ -186,6 +186,31 @@ def test_the_comparison_ranks_both_summaries_and_places_each_method_in_the_gap()
     assert cells["cast"][10] == "180" and cells["cast"][11] == "667"
 
 
+def test_the_wall_clock_counts_checkpoints_and_leaves_out_a_restore_s_downtime() -> None:
+    """Iterations of 2 s by Tune's clock; a checkpoint after iteration 2 that waits 30 s (a
+    pending fit); the machine goes down after iteration 4 and the trial resumes from
+    iteration 3's checkpoint an hour later (iteration 4 replayed, 3 s this time)."""
+    from types import SimpleNamespace as P
+
+    from cast_rllib.report.comparison import comparison
+    from cast_rllib.report.data import TIME, WALL, wall_history
+
+    ms = 1000
+    points = [P(step=1, value=2.0, timestamp=100 * ms), P(step=2, value=4.0, timestamp=102 * ms),
+              P(step=3, value=6.0, timestamp=134 * ms), P(step=4, value=8.0, timestamp=136 * ms),
+              P(step=4, value=9.0, timestamp=3800 * ms), P(step=5, value=11.0, timestamp=3802 * ms)]
+    steps, wall = wall_history(points)
+    assert steps.tolist() == [1, 2, 3, 4, 5]
+    assert wall.tolist() == [2.0, 4.0, 36.0, 39.0, 41.0]  # not 8 (Tune's) and not 3700
+    imported = [P(step=s, value=2.0 * s, timestamp=0) for s in (1, 2, 3)]  # no timestamps
+    assert wall_history(imported)[1].tolist() == [2.0, 4.0, 6.0]
+    run = _run([1.0, 2.0], method="stas")
+    iters = run.history[STEPS][0]
+    run.history[TIME] = (iters, iters * 1.0)
+    run.history[WALL] = (iters, iters * 3.0)
+    assert comparison([run], ["stas"])[0].wall_seconds == 3.0 * iters[-1]
+
+
 def test_committed_results_rebuild_the_report_in_a_fresh_store(tmp_path, capsys) -> None:
     """export (as a function, and as `cast-rllib report --export`) -> a file -> `cast-rllib
     report --results` on another machine (a fresh store): the same comparison table; a

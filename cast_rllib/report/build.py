@@ -18,15 +18,15 @@ from pathlib import Path
 
 import numpy as np
 
-from cast_rllib.report.comparison import HEADER, WALL, comparison, table
-from cast_rllib.report.data import RETURN, SPEARMAN, STEPS, load_runs, select_runs
+from cast_rllib.report.comparison import HEADER, comparison, table
+from cast_rllib.report.data import RETURN, SPEARMAN, STEPS, TIME, WALL, load_runs, select_runs
 from cast_rllib.report.figures import (ABLATION_METHODS, N_VALUES, VARIANTS, causal_figure,
                                        curves_figure, spearman_table)
 from cast_rllib.report.html import DEFAULT_UI_BASE, write_index
 from cast_rllib.report.summaries import choose_signs, final_return, too_short_note
 from cast_rllib.tracking.parent import REPORT_DIR, find_sweep_parent, report_run
 
-REPORT_KEYS = (RETURN, SPEARMAN, STEPS, WALL)  # the metric histories a report reads
+REPORT_KEYS = (RETURN, SPEARMAN, STEPS, TIME, WALL)  # the metric histories a report reads
 METHOD_ORDER = ("cast", "cast_l", "ca_t", "stas", "qmix", "coma", "sqddpg", "gt", "gt_trans",
                 "gt_team", "gt_rank", "episodic")
 

@@ -2,7 +2,8 @@
 method, both summaries of its learning curves (the final return and the mean return over the
 run, :mod:`~cast_rllib.report.summaries`), mean ± std over seeds, each method's rank on each,
 the share of the episodic -> gt gap it closes, and its wall time per trial and env steps per
-second (the trials' own clocks).
+second (the trials' wall clocks, :func:`~cast_rllib.report.data.wall_history`; Tune's
+``time_total_s`` for runs exported before it existed).
 """
 
 from __future__ import annotations
@@ -13,9 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from cast_rllib.report import summaries as S
-from cast_rllib.report.data import RunData
+from cast_rllib.report.data import TIME, WALL, RunData
 
-WALL = "time_total_s"
 FLOOR, CEILING = "episodic", "gt"  # the gap's ends
 
 
@@ -66,7 +66,8 @@ def comparison(runs: list[RunData], methods: list[str],
             ends = [table.get(k, (math.nan,))[0] for k in (FLOOR, CEILING)]
             return S.gap_closed(table[m][0], *ends)
         for m, sel in task.items():
-            walls = [S.last_mean(r, WALL, horizon, last=1) for r in sel]
+            walls = [S.last_mean(r, WALL if WALL in r.history else TIME, horizon, last=1)
+                     for r in sel]
             steps = [S.trial_env_steps(r) if horizon is None else min(S.trial_env_steps(r),
                                                                       horizon) for r in sel]
             rates = [s / w for s, w in zip(steps, walls) if w > 0]

@@ -14,6 +14,8 @@ from cast_rllib.tracking import TrackingStore
 RETURN = "eval/episode_return_mean"
 SPEARMAN = "decomposition/spearman_individual"
 STEPS = "env_steps"
+TIME = "time_total_s"  # Tune's clock: the trial's step() calls only
+WALL = "wall_total_s"  # derived (:func:`wall_history`): the trial's wall clock
 
 
 @dataclass
@@ -50,6 +52,32 @@ def _history(client, run_id: str, key: str) -> tuple[np.ndarray, np.ndarray]:
     return steps, np.array([by_step[s] for s in steps], dtype=np.float64)
 
 
+def wall_history(points) -> tuple[np.ndarray, np.ndarray]:
+    """The trial's wall clock ``[steps, seconds]`` from the MLflow points of its
+    ``time_total_s`` (each with its logging ``timestamp``, ms). Tune's clock counts only the
+    trainable's ``step()`` calls; the checkpoints (which wait for a pending background fit,
+    so that a resume is exact), evaluation bookkeeping and logging between two results are
+    left out of it, and a trial that waits on its reward-model fit at a checkpoint spends
+    much of its time there. Between two consecutive iterations the wall clock advances by the
+    time between their logging (at least the iteration's own ``time_total_s`` increase); at
+    the first iteration, and at the first one after a restore (a step that does not follow
+    the one logged before it), by the iteration's own time only, so that a machine's downtime
+    and the replayed iterations before a restore are not counted. Points logged without
+    timestamps (an import of a results file) give Tune's clock."""
+    wall: dict[int, float] = {}
+    clock: dict[int, float] = {}
+    prev = None
+    for p in sorted(points, key=lambda m: (m.timestamp, m.step)):
+        own = p.value - clock.get(p.step - 1, 0.0)
+        advance = own
+        if prev is not None and p.step == prev.step + 1:
+            advance = max((p.timestamp - prev.timestamp) / 1000.0, own)
+        wall[p.step] = wall.get(p.step - 1, 0.0) + advance
+        clock[p.step], prev = p.value, p
+    steps = np.array(sorted(wall), dtype=np.int64)
+    return steps, np.array([wall[s] for s in steps], dtype=np.float64)
+
+
 def load_runs(experiment: str, tracking_uri: str | None = None, workdir: str | Path = ".",
               keys: tuple[str, ...] | None = (RETURN, SPEARMAN, STEPS)) -> list[RunData]:
     """All trial runs of ``experiment`` (the report's own runs excluded), with the
@@ -77,7 +105,11 @@ def load_runs(experiment: str, tracking_uri: str | None = None, workdir: str | P
         except (KeyError, ValueError):
             continue  # not a trial run of this platform
         for key in sorted(run.data.metrics) if keys is None else keys:
-            data.history[key] = _history(client, data.run_id, key)
+            if key != WALL or WALL in run.data.metrics:  # logged by an import
+                data.history[key] = _history(client, data.run_id, key)
+        if WALL not in run.data.metrics and TIME in run.data.metrics and (
+                keys is None or WALL in keys):
+            data.history[WALL] = wall_history(client.get_metric_history(data.run_id, TIME))
         data.causal_mask = _mask_artifact(client, data.run_id)
         runs.append(data)
     return runs
