@@ -15,7 +15,7 @@ RETURN = "eval/episode_return_mean"
 SPEARMAN = "decomposition/spearman_individual"
 STEPS = "env_steps"
 TIME = "time_total_s"  # Tune's clock: the trial's step() calls only
-WALL = "wall_total_s"  # derived (:func:`wall_history`): the trial's wall clock
+WALL = "wall_total_s"  # the trial's wall clock (:func:`wall_history`; decision "wall-clock")
 
 
 @dataclass
