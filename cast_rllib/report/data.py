@@ -41,12 +41,11 @@ class RunData:
         return float(values[-last:].mean()) if values.size else math.nan
 
 
-def _history(client, run_id: str, key: str) -> tuple[np.ndarray, np.ndarray]:
-    """Metric history with one value per step: the last one logged (a restored trial may
-    log a replayed step twice; the later value belongs to the continued run)."""
-    points = sorted(client.get_metric_history(run_id, key), key=lambda m: (m.step, m.timestamp))
+def _per_step(points) -> tuple[np.ndarray, np.ndarray]:
+    """A metric's MLflow points as one value per step: the last one logged (a restored trial
+    may log a replayed step twice; the later value belongs to the continued run)."""
     by_step: dict[int, float] = {}
-    for m in points:
+    for m in sorted(points, key=lambda m: (m.step, m.timestamp)):
         by_step[m.step] = m.value
     steps = np.array(sorted(by_step), dtype=np.int64)
     return steps, np.array([by_step[s] for s in steps], dtype=np.float64)
@@ -54,16 +53,13 @@ def _history(client, run_id: str, key: str) -> tuple[np.ndarray, np.ndarray]:
 
 def wall_history(points) -> tuple[np.ndarray, np.ndarray]:
     """The trial's wall clock ``[steps, seconds]`` from the MLflow points of its
-    ``time_total_s`` (each with its logging ``timestamp``, ms). Tune's clock counts only the
-    trainable's ``step()`` calls; the checkpoints (which wait for a pending background fit,
-    so that a resume is exact), evaluation bookkeeping and logging between two results are
-    left out of it, and a trial that waits on its reward-model fit at a checkpoint spends
-    much of its time there. Between two consecutive iterations the wall clock advances by the
-    time between their logging (at least the iteration's own ``time_total_s`` increase); at
-    the first iteration, and at the first one after a restore (a step that does not follow
-    the one logged before it), by the iteration's own time only, so that a machine's downtime
-    and the replayed iterations before a restore are not counted. Points logged without
-    timestamps (an import of a results file) give Tune's clock."""
+    ``time_total_s``, which Tune counts inside ``step()`` only: checkpoints (they wait for a
+    pending background fit) and logging fall between two results (decision "wall-clock").
+    Between consecutive iterations it advances by the time between their logging (at least
+    the iteration's own ``time_total_s``); at the first iteration and the first after a
+    restore (a step that does not follow the one logged before it) by the iteration's own
+    time, so downtime and replayed iterations do not count. Points without timestamps (an
+    imported results file) give Tune's clock."""
     wall: dict[int, float] = {}
     clock: dict[int, float] = {}
     prev = None
@@ -104,12 +100,18 @@ def load_runs(experiment: str, tracking_uri: str | None = None, workdir: str | P
                            start_time=int(run.info.start_time or 0))
         except (KeyError, ValueError):
             continue  # not a trial run of this platform
+        points: dict[str, list] = {}  # each metric's history fetched once
+
+        def fetch(key: str) -> list:
+            if key not in points:
+                points[key] = client.get_metric_history(data.run_id, key)
+            return points[key]
+        derive = WALL not in run.data.metrics  # an imported run logged it
         for key in sorted(run.data.metrics) if keys is None else keys:
-            if key != WALL or WALL in run.data.metrics:  # logged by an import
-                data.history[key] = _history(client, data.run_id, key)
-        if WALL not in run.data.metrics and TIME in run.data.metrics and (
-                keys is None or WALL in keys):
-            data.history[WALL] = wall_history(client.get_metric_history(data.run_id, TIME))
+            if not (key == WALL and derive):
+                data.history[key] = _per_step(fetch(key))
+        if derive and TIME in run.data.metrics and (keys is None or WALL in keys):
+            data.history[WALL] = wall_history(fetch(TIME))
         data.causal_mask = _mask_artifact(client, data.run_id)
         runs.append(data)
     return runs
