@@ -14,7 +14,11 @@ Rows, per N (nonlinear episodic Predator-Prey), all in this one process, one aft
 * ``cast``: the defaults with the CAST reward model (background fits every ``max(10, N)``
   iterations in the fit worker, one torch thread); ``cast, fit 2 threads``: the same fits on two threads
   (they then share the trainer's core). ``--cast JSON`` overrides their redistribution
-  settings.
+  settings;
+* ``cast, checkpoints wait``: the cast row with a checkpoint's old way of handling a running
+  background fit (wait for it and save the fitted model) instead of saving what the fit
+  started from (decision "fit-replay"); it differs from ``cast`` only with
+  ``--checkpoint-every``.
 
 Every PPO row uses ``cast_ppo_config``'s defaults otherwise (80 envs per runner, minibatch 500
 x 3 epochs, 2000 env steps per iteration) and no evaluation. Each row: ``--warmup`` untimed
@@ -27,17 +31,24 @@ timers: sampling, learner update, and inside the update the learner connector pi
 rest of the update is the minibatch loop). Every row runs ``--repeats`` times, the row order
 reversed every other round (ABBA), so that a drift of the machine's speed during the run
 (~10-25 % between minutes on the 2-core VM) falls on every row alike; the figures pool the
-rounds (env steps over wall seconds).
+rounds (env steps over wall seconds). With ``--checkpoint-every K`` every row also saves a
+checkpoint (``algo.save_to_path``) after every K-th timed iteration, inside the timed wall
+seconds, and the table gives a save's mean seconds (K = 3 with fit_every 10 puts the saves at
+every phase of the fit window).
 
     python benchmarks/training_throughput.py [--n 3 6 15] [--iterations K] [--warmup K]
-        [--repeats 2] [--rows "mpe2 raw" anchor "gt stock" gt cast "cast, fit 2 threads"] [--cast JSON]
+        [--repeats 2] [--rows "mpe2 raw" anchor "gt stock" gt cast "cast, fit 2 threads"
+        "cast, checkpoints wait"] [--cast JSON] [--checkpoint-every K]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -47,6 +58,7 @@ from ray.rllib.env.multi_agent_env import MultiAgentEnv
 from ray.tune.registry import register_env
 
 from cast_rllib.algorithms import cast_ppo_config
+from cast_rllib.connectors import RewardRedistribution
 from cast_rllib.connectors.config import default_fit_every
 from cast_rllib.envs import preset_for
 
@@ -136,21 +148,45 @@ ROWS = {
                                            redistribution=red),
     "cast, fit 2 threads": lambda n, red: cast_ppo_config(
         n, "nonlinear", "cast", ppo=NO_EVAL, redistribution={**red, "async_fit_threads": 2}),
+    "cast, checkpoints wait": lambda n, red: cast_ppo_config(n, "nonlinear", "cast", ppo=NO_EVAL,
+                                                             redistribution=red),
 }
 
 
-def measure(config: PPOConfig, iterations: int, warmup: int) -> dict[str, float]:
-    """Env steps and wall seconds of ``iterations`` timed ones after ``warmup`` untimed ones,
-    and the seconds (summed over them) spent sampling, in the learner update and in its
-    connector."""
+@contextlib.contextmanager
+def checkpoints_wait(name: str):
+    """For the ``cast, checkpoints wait`` row: a checkpoint waits for a running fit (the
+    learner runs in this process, so the patch reaches it)."""
+    if name != "cast, checkpoints wait":
+        yield
+        return
+    replayable = RewardRedistribution._replayable
+    RewardRedistribution._replayable = lambda self: False
+    try:
+        yield
+    finally:
+        RewardRedistribution._replayable = replayable
+
+
+def measure(config: PPOConfig, iterations: int, warmup: int, checkpoint_every: int = 0
+            ) -> dict[str, float]:
+    """Env steps and wall seconds of ``iterations`` timed ones after ``warmup`` untimed ones
+    (with a checkpoint after every ``checkpoint_every``-th, inside the wall seconds), and the
+    seconds (summed over them) spent sampling, in the learner update, in its connector and
+    saving checkpoints."""
     threads = torch.get_num_threads()
     algo = config.build_algo()
+    scratch = tempfile.TemporaryDirectory()
     try:
         for _ in range(warmup):
             algo.train()
-        steps, parts = 0, np.zeros(3)
+        steps, parts, saves, saving = 0, np.zeros(3), 0, 0.0
         start = time.perf_counter()
-        for _ in range(iterations):
+        for i in range(iterations):
+            if checkpoint_every and i and i % checkpoint_every == 0:
+                began = time.perf_counter()
+                algo.save_to_path(str(Path(scratch.name) / f"checkpoint_{i}"))
+                saves, saving = saves + 1, saving + time.perf_counter() - began
             result = algo.train()
             steps += result["env_runners"]["num_env_steps_sampled"]
             timers = result["timers"]
@@ -160,9 +196,11 @@ def measure(config: PPOConfig, iterations: int, warmup: int) -> dict[str, float]
                       connector]
         seconds = time.perf_counter() - start
         return {"steps": steps, "seconds": seconds, "iterations": iterations,
-                "sample": parts[0], "learn": parts[1], "connector": parts[2]}
+                "sample": parts[0], "learn": parts[1], "connector": parts[2],
+                "saves": saves, "saving": saving}
     finally:
         algo.stop()  # also ends the fit worker: no pending fit runs on into the next row
+        scratch.cleanup()
         torch.set_num_threads(threads)  # the next row starts from the process default
 
 
@@ -185,12 +223,14 @@ def main() -> None:
                     "round); figures pool the rounds")
     ap.add_argument("--rows", nargs="+", default=["mpe2 raw", *ROWS],
                     help="rows to run (names as in the table)")
+    ap.add_argument("--checkpoint-every", type=int, default=0,
+                    help="save a checkpoint after every K-th timed iteration (0: none)")
     args = ap.parse_args()
     cast = json.loads(args.cast)
     print(f"{args.repeats} rounds of timed iterations of 2000 env steps after warm-up ones; "
           "seconds are per timed iteration\n")
     print("| N | row | env steps/s | x mpe2 raw | x gt | iteration s | sample s | learner s "
-          "| of which connector s |\n|---|---|---|---|---|---|---|---|---|")
+          "| of which connector s | checkpoint s |\n|---|---|---|---|---|---|---|---|---|---|")
     names = [name for name in ROWS if name in args.rows]
     for n in args.n:
         fit_every = cast.get("fit_every") or default_fit_every(n)
@@ -199,7 +239,7 @@ def main() -> None:
         print(f"N={n}: {counts[0]} timed iterations after {counts[1]} warm-up ones "
               f"(fit_every {fit_every})", flush=True)
         totals = {name: dict.fromkeys(("steps", "seconds", "iterations", "sample", "learn",
-                                       "connector"), 0.0) for name in names}
+                                       "connector", "saves", "saving"), 0.0) for name in names}
         raw = []
         for rep in range(args.repeats):  # ABBA: a drift of the machine's speed cancels
             if "mpe2 raw" in args.rows:
@@ -208,13 +248,14 @@ def main() -> None:
                 iterations, warmup = counts
                 if name == "anchor" and n > 3:
                     iterations, warmup = args.anchor_iterations, 1
-                m = measure(ROWS[name](n, cast), iterations, warmup)
+                with checkpoints_wait(name):
+                    m = measure(ROWS[name](n, cast), iterations, warmup, args.checkpoint_every)
                 for key, value in m.items():
                     totals[name][key] += value
         speeds: dict[str, float] = {}
         if raw:
             speeds["mpe2 raw"] = float(np.mean(raw))
-            print(f"| {n} | mpe2 raw | {speeds['mpe2 raw']:,.0f} | 1.00 | | | | | |", flush=True)
+            print(f"| {n} | mpe2 raw | {speeds['mpe2 raw']:,.0f} | 1.00 | | | | | | |", flush=True)
         for name in names:
             t = totals[name]
             speeds[name] = t["steps"] / t["seconds"]
@@ -222,9 +263,10 @@ def main() -> None:
                       for ref in ("mpe2 raw", "gt")]
             per = {key: t[key] / t["iterations"] for key in ("seconds", "sample", "learn",
                                                               "connector")}
+            save = f"{t['saving'] / t['saves']:.2f}" if t["saves"] else ""
             print(f"| {n} | {name} | {speeds[name]:,.0f} | {ratios[0]} | {ratios[1]} | "
                   f"{per['seconds']:.3f} | {per['sample']:.3f} | {per['learn']:.3f} | "
-                  f"{per['connector']:.3f} |", flush=True)
+                  f"{per['connector']:.3f} | {save} |", flush=True)
 
 if __name__ == "__main__":
     main()

@@ -326,25 +326,40 @@ def test_warmup_fit_waits_for_its_episodes_and_makes_its_own_updates() -> None:
     piece.close()
 
 
-def test_async_fit_is_reproducible_and_resumes_exactly() -> None:
+@pytest.mark.parametrize("buffer_size", [None, 25])
+def test_async_fit_is_reproducible_and_resumes_exactly(buffer_size) -> None:
+    """A checkpoint while a background fit runs: with nothing evicted from the buffer it
+    holds what the fit started from and does not wait (the restored run starts the fit again,
+    decision "fit-replay"); once the buffer has evicted episodes (25 slots, 10 episodes a
+    call) it waits and holds the fitted model. Either way the run goes on bit for bit."""
+    config = {**ASYNC, "buffer_size": buffer_size}
     episodes, module = _episodes(10)
-    a, b = RewardRedistribution(config=ASYNC), RewardRedistribution(config=ASYNC)
+    a, b = RewardRedistribution(config=config), RewardRedistribution(config=config)
     ra = _run_calls(a, module, episodes, 7)
     a.close()  # one fit worker at a time (each holds one of the test machine's CPUs)
-    rb = _run_calls(b, module, episodes, 3)
+    rb = _run_calls(b, module, episodes, 4)  # the fit started at call 3 is swapped in at 5
     for x, y in zip(ra, rb):
         np.testing.assert_array_equal(x, y)
     assert b._pending is not None  # checkpoint while a background fit is in flight
     state = b.get_state()
     b.close()
-    resumed = RewardRedistribution(config=ASYNC)
+    pending = state["pending_fit"]
+    if buffer_size is None:
+        assert set(pending) == {"replay", "swap_at"}
+        assert pending["replay"]["buffer_size"] == 30 and pending["replay"]["steps"] == (3, 3, 16)
+    else:
+        assert b.buffer.evicted == 15 and "replay" not in pending and "decomposer" in pending
+    twice = RewardRedistribution(config=config)  # restored and saved again before any call
+    twice.set_state(state)
+    state = twice.get_state()
+    resumed = RewardRedistribution(config=config)
     resumed.set_state(state)
     assert resumed._pending is not None and resumed._swap_at == b._swap_at
-    for x, y in zip(ra[3:], _run_calls(resumed, module, episodes, 4)):
+    for x, y in zip(ra[4:], _run_calls(resumed, module, episodes, 3)):
         np.testing.assert_array_equal(x, y)
     resumed.close()
     assert resumed.n_fits == a.n_fits == 3
-    assert not np.array_equal(ra[3], ra[5])  # the swapped-in fit changed the rewards
+    assert not np.array_equal(ra[3], ra[4])  # the replayed fit, swapped in, changed them
 
 
 def test_background_fit_equals_an_in_process_fit() -> None:
@@ -744,3 +759,27 @@ def test_the_default_buffer_keeps_240k_agent_episodes() -> None:
     assert restored.capacity == 80_000
     np.testing.assert_array_equal(restored.latest(2).obs, buffer.latest(2).obs)
     assert RewardRedistribution(config={"method": "cast"}).buffer.capacity is None
+
+
+def test_the_buffer_gives_its_earlier_state_until_it_evicts() -> None:
+    """``state_dict(size, horizon)``: the state the buffer had when it held its first
+    ``size`` episodes (what a background fit's replay loads), refused once it has evicted."""
+    batch, _ = synthetic_batch(12, horizon=4, n_agents=3, obs_dim=5, seed=0)
+    longer, _ = synthetic_batch(3, horizon=6, n_agents=3, obs_dim=5, seed=1)
+    buffer, then = TrajectoryBuffer(20), TrajectoryBuffer(20)
+    buffer.add(batch.select(np.arange(8)))
+    then.add(batch.select(np.arange(8)))
+    buffer.add(longer)  # the horizon grows from 4 to 6
+    past = TrajectoryBuffer(1)
+    past.load_state_dict(buffer.state_dict(8, horizon=4))
+    for key, value in then.state_dict().items():
+        np.testing.assert_array_equal(past.state_dict()[key], value)
+    np.testing.assert_array_equal(buffer.episodes(8).obs, longer.obs)
+    buffer.add(batch)  # 23 episodes in 20 slots
+    assert buffer.evicted == 3 and len(buffer) == 20
+    with pytest.raises(ValueError, match="first 8 episodes are not all there"):
+        buffer.state_dict(8, horizon=4)
+    restored = TrajectoryBuffer(1)
+    restored.load_state_dict(buffer.state_dict())
+    assert restored.evicted == 3
+

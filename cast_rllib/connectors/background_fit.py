@@ -12,12 +12,15 @@ with its owner (a trial killed hard leaves no orphan).
 The worker keeps a replica of the trajectory buffer (fed with each iteration's new episodes,
 in order, so it equals the learner's buffer whenever a fit starts) and the model it trains; a
 fit returns a copy of the fitted model, so a background fit computes exactly what the same fit
-would in-process, and only the new episodes travel per iteration.
+would in-process, and only the new episodes travel per iteration. A checkpoint taken while a
+fit runs holds the fit's :class:`FitReplay` instead of waiting for it; the restored run starts
+the same fit again (decision "fit-replay").
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import os
 import time
 from typing import Any
@@ -52,6 +55,26 @@ def on_device(model: Any, device: str) -> Any:
         raise ValueError(f"fit_device {device!r}: the decomposer {type(model).__name__} has no "
                          "to_device(device); fit it on the CPU")
     return model
+
+
+@dataclasses.dataclass
+class FitReplay:
+    """What a background fit starts from, enough to run it again bit for bit on the CPU: the
+    model's state, the buffer's first ``buffer_size`` episodes (of ``horizon`` steps) and the
+    budget ``steps`` (Phi_trans updates, Phi_inv updates, minibatch episodes)."""
+
+    decomposer: dict[str, Any]
+    buffer_size: int
+    horizon: int
+    steps: tuple[int, int, int]
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> "FitReplay":
+        return cls(values["decomposer"], int(values["buffer_size"]), int(values["horizon"]),
+                   tuple(int(v) for v in values["steps"]))
 
 
 class _FitWorkerActor:
@@ -134,10 +157,23 @@ class FitWorker:
 
     def load(self, model: Any, buffer: TrajectoryBuffer) -> None:
         """Replace the actor's model and buffer replica by copies of these."""
+        self._load(model, buffer.state_dict())
+
+    def _load(self, model: Any, buffer_state: dict) -> None:
         if self._actor is None:
             self._actor = self._start()
-        self._actor.load.remote(model, buffer.state_dict())
+        self._actor.load.remote(model, buffer_state)
         self.synced = True
+
+    def replay(self, model: Any, buffer: TrajectoryBuffer, start: FitReplay):
+        """Start the fit that ``start`` describes again (``model`` holds its state), then feed
+        the replica the episodes the buffer gained since, so that it equals ``buffer`` again;
+        the fit's ``ObjectRef``, as :meth:`fit`'s."""
+        self._load(model, buffer.state_dict(start.buffer_size, start.horizon))
+        ref = self.fit(*start.steps)
+        if len(buffer) > start.buffer_size:
+            self.add(buffer.episodes(start.buffer_size))
+        return ref
 
     def add(self, batch: Any) -> None:
         """Append an iteration's episodes to the replica (no-op until :meth:`load`)."""

@@ -34,6 +34,7 @@ class TrajectoryBuffer:
         self.capacity = None if capacity is None else int(capacity)
         self.size = 0
         self._next = 0
+        self.evicted = 0  # episodes overwritten so far (0: the slots are in insertion order)
         self._obs: np.ndarray | None = None  # [C, T+1, N, D]
         self._actions: np.ndarray | None = None  # [C, T, N]
         self._q = np.zeros(self.capacity or 0, dtype=np.float32)
@@ -74,6 +75,7 @@ class TrajectoryBuffer:
             self._q[slots] = batch.episode_return[chunk]
             self._lengths[slots] = lengths
             self._next = int((self._next + k) % self.capacity)
+            self.evicted += max(0, self.size + k - self.capacity)
             self.size = min(self.capacity, self.size + k)
 
     def _grow(self, t: int) -> None:
@@ -100,14 +102,33 @@ class TrajectoryBuffer:
             raise ValueError("the trajectory buffer is empty")
         return self.as_batch().select((self._next - 1 - np.arange(k)) % self.size)
 
-    def state_dict(self) -> dict:
-        s = self.size
+    def episodes(self, start: int, stop: int | None = None) -> TrajectoryBatch:
+        """The episodes in slots ``start..stop-1`` (insertion order while nothing has been
+        evicted), e.g. those added since a background fit started."""
+        return self.as_batch().select(np.arange(int(start), self.size if stop is None
+                                                else int(stop)))
+
+    def state_dict(self, size: int | None = None, horizon: int | None = None) -> dict:
+        """The buffer's state; with ``size`` (and ``horizon``) the state it had when it held
+        its first ``size`` episodes of at most ``horizon`` steps -- known only while nothing
+        has been evicted (``ValueError`` otherwise), as a background fit's replay needs."""
+        s = self.size if size is None else int(size)
+        if size is not None and (self.evicted or not 0 <= s <= self.size):
+            raise ValueError(f"the buffer's first {s} episodes are not all there any more "
+                             f"({self.size} held, {self.evicted} evicted)")
+        t = self.horizon if horizon is None else int(horizon)
         return {
-            "capacity": self.capacity, "size": s, "next": self._next,
-            "obs": None if self._obs is None else self._obs[:s].copy(),
-            "actions": None if self._actions is None else self._actions[:s].copy(),
+            "capacity": self.capacity, "size": s, "evicted": self.evicted,
+            "next": self._next if size is None else s % (self.capacity or 1),
+            "obs": None if self._obs is None else self._obs[:s, : t + 1].copy(),
+            "actions": None if self._actions is None else self._actions[:s, :t].copy(),
             "q": self._q[:s].copy(), "lengths": self._lengths[:s].copy(),
         }
+
+    @property
+    def horizon(self) -> int:
+        """The steps each stored episode has room for (0 before the first)."""
+        return 0 if self._actions is None else int(self._actions.shape[1])
 
     def load_state_dict(self, state: dict) -> None:
         self.__init__(state["capacity"])
@@ -120,3 +141,5 @@ class TrajectoryBuffer:
             self._obs[:s], self._actions[:s] = state["obs"], state["actions"]
         self._q[:s], self._lengths[:s] = state["q"], state["lengths"]
         self.size, self._next = s, int(state["next"])
+        # a state saved before the count existed: unknown once full, so taken as evicted
+        self.evicted = int(state.get("evicted", int(s == self.capacity)))

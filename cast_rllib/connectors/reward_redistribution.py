@@ -25,6 +25,7 @@ nothing else.
 
 from __future__ import annotations
 
+import copy
 import time
 from typing import Any
 
@@ -33,8 +34,8 @@ import torch
 from ray.rllib.connectors.connector_v2 import ConnectorV2
 from ray.rllib.core import ALL_MODULES
 
-from cast_rllib.connectors.background_fit import (FitWorker, fit_result, on_device,
-                                                  resolve_device)
+from cast_rllib.connectors.background_fit import (FitReplay, FitWorker, fit_result,
+                                                  on_device, resolve_device)
 from cast_rllib.connectors.buffer import TrajectoryBuffer
 from cast_rllib.connectors.config import RedistributionConfig, default_fit_every
 from cast_rllib.connectors.episodes import EpisodeArrays, episodes_to_arrays, write_rewards
@@ -64,8 +65,11 @@ class RewardRedistribution(ConnectorV2):
         self.ready = self.cfg.ready_r2 is None  # readiness rule (latched once reached)
         self._worker = FitWorker(self.cfg.async_fit_threads, self.cfg.async_fit_cpus,
                                  self.cfg.async_fit_gpus, self.cfg.fit_device)
-        self._pending: Any = None  # the background fit: an ObjectRef, or a restored result
-        self._swap_at: int | None = None  # the iteration at which it is swapped in
+        # the background fit: an ObjectRef, a restored result, or a restored FitReplay (started
+        # again at the next call); what it started from; the iteration it is swapped in at
+        self._pending: Any = None
+        self._fit_start: FitReplay | None = None
+        self._swap_at: int | None = None
         self._gt_map: RankGauss | None = None  # gt_rank's frozen map (fitted on first batch)
         # reward_map: the policy-side map of a learned reward, refitted after every swap
         self._reward_map: RankGauss | None = None
@@ -85,6 +89,10 @@ class RewardRedistribution(ConnectorV2):
         new_rewards: np.ndarray | None = None
         if method in LEARNED:
             self._ensure_decomposer(arrays, rl_module, episodes)
+            if isinstance(self._pending, FitReplay):  # restored while it ran: run it again
+                model = self._new_decomposer()
+                model.load_state_dict(self._pending.decomposer)
+                self._pending = self._worker.replay(model, self.buffer, self._fit_start)
             self.buffer.add(arrays.batch)
             self._worker.add(arrays.batch)
             if self._pending is not None and self.iteration >= self._swap_at:
@@ -155,7 +163,10 @@ class RewardRedistribution(ConnectorV2):
         the decomposer in use stays as it is until the swap."""
         if not self._worker.synced:
             self._worker.load(self.decomposer, self.buffer)
-        self._pending = self._worker.fit(*self._fit_steps())
+        steps = self._fit_steps()
+        self._fit_start = FitReplay(copy.deepcopy(self.decomposer.state_dict()),
+                                    len(self.buffer), self.buffer.horizon, steps)
+        self._pending = self._worker.fit(*steps)
         self._swap_at = self.iteration + self.fit_every
 
     def _pending_result(self) -> tuple[Any, dict[str, float], float]:
@@ -168,7 +179,7 @@ class RewardRedistribution(ConnectorV2):
         start = time.perf_counter()
         model, info, seconds = self._pending_result()
         wait = time.perf_counter() - start
-        self._pending, self._swap_at = None, None
+        self._pending, self._fit_start, self._swap_at = None, None, None
         self.decomposer = model
         self._finish_fit(info)
         return {"fit_seconds": seconds, "fit_wait_seconds": wait}
@@ -289,9 +300,21 @@ class RewardRedistribution(ConnectorV2):
             metrics.log_value((ALL_MODULES, METRIC_PREFIX + name), value, window=1)
 
     # ------------------------------------------------------------------ state
+    def _replayable(self) -> bool:
+        """Whether the pending fit can be run again from a checkpoint (decision "fit-replay"):
+        restored and not yet restarted, or running on the CPU (bit for bit again) with the
+        buffer checkpointed and nothing evicted from it since its start."""
+        if isinstance(self._pending, FitReplay):
+            return True
+        return (self._fit_start is not None and not isinstance(self._pending, tuple)
+                and self.cfg.checkpoint_buffer and self.buffer.evicted == 0
+                and self._worker.started_device == "cpu")
+
     def get_state(self, components=None, *, not_components=None, **kwargs) -> dict[str, Any]:
         pending = None
-        if self._pending is not None:  # wait for it, keep it pending: the resume is exact
+        if self._pending is not None and self._replayable():  # no wait: the resume reruns it
+            pending = {"replay": self._fit_start.to_dict(), "swap_at": self._swap_at}
+        elif self._pending is not None:  # wait for it, keep it pending: the resume is exact
             model, info, seconds = self._pending_result()
             pending = {"decomposer": model.state_dict(), "info": dict(info),
                        "seconds": seconds, "swap_at": self._swap_at}
@@ -333,9 +356,12 @@ class RewardRedistribution(ConnectorV2):
             self._reward_map.load_state_dict(state["reward_map"])
             self._map_fits = int(state["reward_map"]["fits"])
         self._worker.close()  # its replica is of another run: reloaded at the next fit
-        self._pending, self._swap_at = None, None
+        self._pending, self._fit_start, self._swap_at = None, None, None
         pending = state.get("pending_fit")
-        if pending is not None:
+        if pending is not None and "replay" in pending:
+            self._pending = self._fit_start = FitReplay.from_dict(pending["replay"])
+            self._swap_at = int(pending["swap_at"])
+        elif pending is not None:
             model = self._new_decomposer()
             model.load_state_dict(pending["decomposer"])
             self._pending = (model, pending["info"], pending["seconds"])

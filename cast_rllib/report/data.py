@@ -53,8 +53,9 @@ def _per_step(points) -> tuple[np.ndarray, np.ndarray]:
 
 def wall_history(points) -> tuple[np.ndarray, np.ndarray]:
     """The trial's wall clock ``[steps, seconds]`` from the MLflow points of its
-    ``time_total_s``, which Tune counts inside ``step()`` only: checkpoints (they wait for a
-    pending background fit) and logging fall between two results (decision "wall-clock").
+    ``time_total_s``, which Tune counts inside ``step()`` only: checkpoints (the buffer's save,
+    and a wait for a background fit that cannot be replayed, decision "fit-replay") and
+    logging fall between two results (decision "wall-clock").
     Between consecutive iterations it advances by the time between their logging (at least
     the iteration's own ``time_total_s``); at the first iteration and the first after a
     restore (a step that does not follow the one logged before it) by the iteration's own
