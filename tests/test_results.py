@@ -85,6 +85,9 @@ def test_results_round_trip_keeps_evaluations_and_thins_the_rest(tmp_path) -> No
     path = export_results(runs, tmp_path / "r.json.gz", source="unit")
     with gzip.open(path, "rt") as fh:
         assert json.load(fh)["source"] == "unit"
+    first = path.read_bytes()
+    assert first[4:8] == bytes(4)  # no time in the gzip header: the same runs, the same bytes
+    assert export_results(runs, path, source="unit").read_bytes() == first
     back = load_results(path)
     assert [(r.method, r.seed, r.variant, r.n_predators, r.sign, r.status) for r in back] == \
         [(r.method, r.seed, r.variant, r.n_predators, r.sign, r.status) for r in runs]

@@ -55,8 +55,10 @@ def export_results(runs: Iterable[RunData], path: str | Path, *, source: str = "
          "history": {key: _thinned(key, *r.history[key], thin, _evaluated(r))
                      for key in sorted(r.history)}}
         for r in runs]}
-    with gzip.open(path, "wt", encoding="utf-8") as fh:
-        json.dump(doc, fh, separators=(",", ":"))
+    # no timestamp in the gzip header: the same runs give the same bytes (a re-export that
+    # changes nothing leaves a committed file as it is)
+    data = json.dumps(doc, separators=(",", ":")).encode("utf-8")
+    path.write_bytes(gzip.compress(data, mtime=0))
     return path
 
 
