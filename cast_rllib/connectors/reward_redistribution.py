@@ -303,7 +303,7 @@ class RewardRedistribution(ConnectorV2):
     def _replayable(self) -> bool:
         """Whether the pending fit can be run again from a checkpoint (decision "fit-replay"):
         restored and not yet restarted, or running on the CPU (bit for bit again) with the
-        buffer checkpointed and nothing evicted from it since its start."""
+        buffer checkpointed and nothing ever evicted from it (its first episodes are there)."""
         if isinstance(self._pending, FitReplay):
             return True
         return (self._fit_start is not None and not isinstance(self._pending, tuple)
