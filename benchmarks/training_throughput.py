@@ -148,9 +148,8 @@ ROWS = {
                                            redistribution=red),
     "cast, fit 2 threads": lambda n, red: cast_ppo_config(
         n, "nonlinear", "cast", ppo=NO_EVAL, redistribution={**red, "async_fit_threads": 2}),
-    "cast, checkpoints wait": lambda n, red: cast_ppo_config(n, "nonlinear", "cast", ppo=NO_EVAL,
-                                                             redistribution=red),
 }
+ROWS["cast, checkpoints wait"] = ROWS["cast"]  # the same config; checkpoints_wait patches it
 
 
 @contextlib.contextmanager
