@@ -782,4 +782,3 @@ def test_the_buffer_gives_its_earlier_state_until_it_evicts() -> None:
     restored = TrajectoryBuffer(1)
     restored.load_state_dict(buffer.state_dict())
     assert restored.evicted == 3
-

@@ -69,7 +69,8 @@ class FitReplay:
     steps: tuple[int, int, int]
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """Its fields as a dict (no copy: the state is only read, and a checkpoint pickles it)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> "FitReplay":
