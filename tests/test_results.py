@@ -160,6 +160,14 @@ def test_a_report_of_runs_too_short_to_rank_says_so(tmp_path) -> None:
         assert table[method]["wall s / trial"] == "4"  # time_total_s 4.5 at iteration 3
     best = max(finals, key=lambda m: np.mean(finals[m]))
     assert table[best]["rank"] == "1"
+    # the credit tables: each learned reward's live metric over the last 100k env steps
+    # (here all 3 iterations), the methods without it marked
+    with (tmp_path / "report" / "catch_share.csv").open() as fh:
+        shares = {row["method"]: row["nonlinear N=3"] for row in csv.DictReader(fh)}
+    logged = [np.mean([v for _, v in tracked.logged[trial]["decomposition/catch_share"]])
+              for trial, axes in tracked.axes.items() if axes["method"] == "cast"]
+    assert shares == {"cast": f"{np.mean(logged):.2f} ± {np.std(logged):.2f}", "episodic": "—"}
+    assert {"catch_share.md", "spearman.md"} <= set(out["files"])
 
 
 def test_the_comparison_ranks_both_summaries_and_places_each_method_in_the_gap() -> None:
@@ -229,7 +237,7 @@ def test_committed_results_rebuild_the_report_in_a_fresh_store(tmp_path, capsys)
                  log_to_mlflow=False)
     runs = select_runs(load_runs(tracked.experiment, workdir=tracked.workdir,
                                  keys=None)).runs
-    assert set(REPORT_KEYS) <= set(runs[0].history)
+    assert set(REPORT_KEYS) <= set().union(*(r.history for r in runs))
     path = export_results(runs, tmp_path / "results.json.gz", source="smoke")
     cli_path = tmp_path / "cli.json.gz"
     assert main(["report", "--experiment", tracked.experiment, "--out", str(tmp_path / "cli"),

@@ -56,6 +56,8 @@ def write_store(workdir: Path, experiment: str = "smoke", iterations: int = 3,
                       "eval/episode_return_mean": float(rng.normal(-40 + 5 * it, 3)),
                       "train/episode_return_mean": float(rng.normal(-45 + 5 * it, 3)),
                       "decomposition/spearman_individual": float(rng.uniform(0.2, 0.9))}
+            if axes["method"] == "cast":  # a learned reward's catch share (episodic: none)
+                result["decomposition/catch_share"] = float(rng.uniform(0.1, 0.6))
             for key, value in result.items():
                 logged[trial.trial_id].setdefault(key, []).append((it, float(value)))
             if axes["method"] == "cast":

@@ -3,6 +3,7 @@ artifacts (folder ``report/``) of the sweep's parent run in the same MLflow expe
 new ``report`` run where the experiment has no parent run, e.g. a store from before them).
 
 Files: ``learning_curves.png`` (Fig. 3), ``spearman.md`` + ``spearman.csv`` (Table A1),
+``catch_share.md`` + ``.csv`` (the same layout, the live catch share),
 ``causal_structure_N{n}.png`` (Fig. 4), ``ablation.png`` (Fig. A2, when the ablation methods
 are present), ``summary.md`` (final returns, chosen signs, run counts) and ``index.html`` (all
 of them on one self-contained page, with links to the runs in the MLflow UI). Missing data is
@@ -19,14 +20,21 @@ from pathlib import Path
 import numpy as np
 
 from cast_rllib.report.comparison import HEADER, comparison, table
-from cast_rllib.report.data import RETURN, SPEARMAN, STEPS, TIME, WALL, load_runs, select_runs
+from cast_rllib.report.data import (CATCH_SHARE, RETURN, SPEARMAN, STEPS, TIME, WALL, load_runs,
+                                    select_runs)
 from cast_rllib.report.figures import (ABLATION_METHODS, N_VALUES, VARIANTS, causal_figure,
-                                       curves_figure, spearman_table)
+                                       curves_figure, final_metric_table)
 from cast_rllib.report.html import DEFAULT_UI_BASE, write_index
 from cast_rllib.report.summaries import choose_signs, final_return, too_short_note
 from cast_rllib.tracking.parent import REPORT_DIR, find_sweep_parent, report_run
 
-REPORT_KEYS = (RETURN, SPEARMAN, STEPS, TIME, WALL)  # the metric histories a report reads
+REPORT_KEYS = (RETURN, SPEARMAN, CATCH_SHARE, STEPS, TIME, WALL)  # the histories a report reads
+# (metric, file name, title) of the learned rewards' tables: how well each ranks the true
+# individual rewards (Table A1) and how much of it lands on the catches
+CREDIT_TABLES = ((SPEARMAN, "spearman", "Spearman's rank correlation with the true individual "
+                  "reward"),
+                 (CATCH_SHARE, "catch_share", "Catch share: the share of a catching predator's "
+                  "episode reward on its catch steps"))
 METHOD_ORDER = ("cast", "cast_l", "ca_t", "stas", "qmix", "coma", "sqddpg", "gt", "gt_trans",
                 "gt_team", "gt_rank", "episodic")
 
@@ -78,17 +86,18 @@ def build_report(experiment: str, out_dir: str | Path, tracking_uri: str | None 
         writer.writerows(comparison_rows)
     files += ["comparison.md", "comparison.csv"]
 
-    header, rows = spearman_table(runs, methods)
-    (out / "spearman.md").write_text(
-        f"# Spearman's rank correlation with the true individual reward ({experiment})\n\n"
-        "Final value (mean of the last 3 iterations) of `decomposition/spearman_individual`, "
-        "mean ± std over seeds, chosen sign; best per column in bold; — = no data.\n\n"
-        + _md_table(header, rows))
-    with open(out / "spearman.csv", "w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(header)
-        writer.writerows([[c.replace("**", "") for c in r] for r in rows])
-    files += ["spearman.md", "spearman.csv"]
+    for key, name, title in CREDIT_TABLES:
+        header, rows = final_metric_table(runs, methods, key)
+        (out / f"{name}.md").write_text(
+            f"# {title} ({experiment})\n\n"
+            f"Final value (mean over the last 100k env steps) of `{key}`, mean ± std over "
+            "seeds, chosen sign; largest per column in bold; — = no data.\n\n"
+            + _md_table(header, rows))
+        with open(out / f"{name}.csv", "w", newline="") as fh:
+            writer = csv.writer(fh)
+            writer.writerow(header)
+            writer.writerows([[c.replace("**", "") for c in r] for r in rows])
+        files += [f"{name}.md", f"{name}.csv"]
 
     for n in sorted({r.n_predators for r in runs}):
         env = PredatorPreyEnv(n_predators=n)

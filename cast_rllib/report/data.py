@@ -13,6 +13,9 @@ from cast_rllib.tracking import TrackingStore
 
 RETURN = "eval/episode_return_mean"
 SPEARMAN = "decomposition/spearman_individual"
+# the share of a catching predator's episode reward on its catch steps (live, evaluation only;
+# decomposition.metrics.catch_credit)
+CATCH_SHARE = "decomposition/catch_share"
 STEPS = "env_steps"
 TIME = "time_total_s"  # Tune's clock: the trial's step() calls only
 WALL = "wall_total_s"  # the trial's wall clock (:func:`wall_history`; decision "wall-clock")

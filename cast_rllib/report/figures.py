@@ -13,7 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from cast_rllib.report.data import RETURN, SPEARMAN, RunData  # noqa: E402
-from cast_rllib.report.summaries import env_steps_of  # noqa: E402
+from cast_rllib.report.summaries import env_steps_of, recent_mean  # noqa: E402
 
 VARIANTS = ("linear", "nonlinear")
 VARIANT_LABEL = {"linear": "classic", "nonlinear": "nonlinear"}
@@ -91,16 +91,20 @@ def curves_figure(runs: list[RunData], methods: list[str], path: Path, title: st
     return True
 
 
-def spearman_table(runs: list[RunData], methods: list[str]) -> tuple[list[str], list[list[str]]]:
+def final_metric_table(runs: list[RunData], methods: list[str], key: str = SPEARMAN
+                       ) -> tuple[list[str], list[list[str]]]:
     """Table A1 layout: rows = methods, columns = {classic, nonlinear} x N; mean +/- std over
-    seeds of the final (last 3 iterations) Spearman; the best value per column in bold."""
+    seeds of the final value of ``key`` (Table A1: the Spearman; also the catch share): its
+    mean over the run's last ``LIVE_STEPS`` env steps (:func:`~cast_rllib.report.summaries.
+    recent_mean`, the same stretch in a store and in its results file); the largest value per
+    column in bold."""
     header = ["method"] + [f"{VARIANT_LABEL[v]} N={n}" for v in VARIANTS for n in N_VALUES]
     cells: dict[tuple[str, int], tuple[float, float]] = {}
     rows_raw = []
     for method in methods:
         row = []
         for col, (v, n) in enumerate((v, n) for v in VARIANTS for n in N_VALUES):
-            vals = [r.final(SPEARMAN, last=3) for r in runs
+            vals = [recent_mean(r, key) for r in runs
                     if r.method == method and r.variant == v and r.n_predators == n]
             vals = [x for x in vals if math.isfinite(x)]
             if vals:
