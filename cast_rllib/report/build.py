@@ -25,7 +25,8 @@ from cast_rllib.report.data import (CATCH_SHARE, RETURN, SPEARMAN, STEPS, TIME, 
 from cast_rllib.report.figures import (ABLATION_METHODS, N_VALUES, VARIANTS, causal_figure,
                                        curves_figure, final_metric_table)
 from cast_rllib.report.html import DEFAULT_UI_BASE, write_index
-from cast_rllib.report.summaries import choose_signs, final_return, too_short_note
+from cast_rllib.report.summaries import (LIVE_STEPS, choose_signs, final_return,
+                                        too_short_note)
 from cast_rllib.tracking.parent import REPORT_DIR, find_sweep_parent, report_run
 
 REPORT_KEYS = (RETURN, SPEARMAN, CATCH_SHARE, STEPS, TIME, WALL)  # the histories a report reads
@@ -90,8 +91,8 @@ def build_report(experiment: str, out_dir: str | Path, tracking_uri: str | None 
         header, rows = final_metric_table(runs, methods, key)
         (out / f"{name}.md").write_text(
             f"# {title} ({experiment})\n\n"
-            f"Final value (mean over the last 100k env steps) of `{key}`, mean ± std over "
-            "seeds, chosen sign; largest per column in bold; — = no data.\n\n"
+            f"Final value (mean over the last {LIVE_STEPS:,} env steps) of `{key}`, mean ± std "
+            "over seeds, chosen sign; largest per column in bold; — = no data.\n\n"
             + _md_table(header, rows))
         with open(out / f"{name}.csv", "w", newline="") as fh:
             writer = csv.writer(fh)
