@@ -6,8 +6,10 @@ costs its first half again; this restores the trial's last checkpoint (its Tune 
 ``params.json`` and ``checkpoint_*``) in this process, trains on to ``--iterations`` in total
 (the restore is exact, decision "exact-resume", so the run is the one an uninterrupted 2M
 trial gives), and writes the whole history, the trial's committed first part (``--results``,
-the sweep's results file) followed by the new iterations, as a results file of its own
-(``report.results``) that ``cast-rllib report --results`` reads beside other runs.
+the sweep's results file) followed by the new iterations, into a results file
+(``report.results``; ``--out``: the runs it holds of other trials are kept, so one file
+collects a sweep's continued trials) that ``benchmarks/learning.py --results`` reads beside
+other runs (its tables read every run at each horizon).
 
     python benchmarks/probes/continue_trial.py TRIAL_DIR --results \\
         benchmarks/results/figure3.json.gz --iterations 1000 --out OUT.json.gz
@@ -30,10 +32,11 @@ import numpy as np
 from cast_rllib.algorithms.metrics import flat_result
 from cast_rllib.ray_session import ensure_ray
 from cast_rllib.report.data import STEPS, TIME, WALL, RunData
-from cast_rllib.report.results import export_results, load_results
+from cast_rllib.report.results import export_merged, load_results
 from cast_rllib.tune.trainable import build_trial_config
 
 AXES = ("method", "n_predators", "variant", "seed", "sign")
+SOURCE = "continue_trial"  # the results file's source: one file collects continued trials
 
 
 def committed_run(results: Path, trial: dict) -> RunData:
@@ -79,7 +82,8 @@ def main() -> None:
     ap.add_argument("--results", type=Path, required=True,
                     help="the sweep's results file that holds the trial's first part")
     ap.add_argument("--iterations", type=int, required=True, help="iterations in total")
-    ap.add_argument("--out", type=Path, required=True, help="results file to write")
+    ap.add_argument("--out", type=Path, required=True,
+                    help="results file to write (or to add the run to)")
     args = ap.parse_args()
     config = json.loads((args.trial_dir / "params.json").read_text())
     run = committed_run(args.results, config["trial"])
@@ -102,9 +106,9 @@ def main() -> None:
                 print(algo.iteration, result.get("eval/episode_return_mean"), flush=True)
     finally:
         algo.stop()
-        path = export_results([extended(run, rows, args.iterations)], args.out,
-                              source=f"{run.run_id} continued")
-        print(f"wrote {path} ({len(rows)} new iterations)")
+        path, kept = export_merged([extended(run, rows, args.iterations)], args.out,
+                                   source=SOURCE)
+        print(f"wrote {path} ({len(rows)} new iterations; {kept} other runs kept)")
 
 
 if __name__ == "__main__":
