@@ -12,7 +12,8 @@ collects a sweep's continued trials) that ``benchmarks/learning.py --results`` r
 other runs (its tables read every run at each horizon).
 
     python benchmarks/probes/continue_trial.py TRIAL_DIR --results \\
-        benchmarks/results/figure3.json.gz --iterations 1000 --out OUT.json.gz
+        benchmarks/results/figure3.json.gz --iterations 1000 \\
+        --out benchmarks/results/figure3_continued_2m.json.gz
 
 The continued iterations' wall clock (``wall_total_s``) is each ``train()`` call's own time
 added to the first part's (no checkpoints are saved on the way; the run is written at the
@@ -32,45 +33,43 @@ import numpy as np
 from cast_rllib.algorithms.metrics import flat_result
 from cast_rllib.ray_session import ensure_ray
 from cast_rllib.report.data import STEPS, TIME, WALL, RunData
-from cast_rllib.report.results import export_merged, load_results
+from cast_rllib.report.results import export_merged, load_results, trial_key
 from cast_rllib.tune.trainable import build_trial_config
 
-AXES = ("method", "n_predators", "variant", "seed", "sign")
 SOURCE = "continue_trial"  # the results file's source: one file collects continued trials
 
 
 def committed_run(results: Path, trial: dict) -> RunData:
     """The one run of ``results`` at the trial's grid point."""
-    runs = [r for r in load_results(results)
-            if all(getattr(r, a) == trial[a] for a in AXES)]
+    key = tuple(trial[a] for a in ("method", "n_predators", "variant", "seed", "sign"))
+    runs = [r for r in load_results(results) if trial_key(r) == key]
     if len(runs) != 1:
         raise ValueError(f"{results} holds {len(runs)} runs of {trial}, expected one")
     return runs[0]
 
 
-def extended(run: RunData, rows: list[dict], iterations: int) -> RunData:
-    """``run``'s history up to its checkpoint's iteration, then ``rows`` (one per new
+def _append(history: dict, key: str, steps: list[int], values: list[float]) -> None:
+    old_steps, old_values = history.get(key, (np.zeros(0, dtype=np.int64), np.zeros(0)))
+    history[key] = (np.concatenate([old_steps, steps]).astype(np.int64),
+                    np.concatenate([old_values, values]))
+
+
+def extended(run: RunData, restored: int, rows: list[dict], iterations: int) -> RunData:
+    """``run``'s history up to the ``restored`` iteration, then ``rows`` (one per new
     iteration: its metrics, ``env_steps`` and the train call's seconds)."""
-    start = rows[0]["iteration"] - 1 if rows else iterations
-    history = {}
-    for key, (steps, values) in run.history.items():
-        keep = steps <= start
-        history[key] = (steps[keep], values[keep])
+    history = {key: (steps[steps <= restored], values[steps <= restored])
+               for key, (steps, values) in run.history.items()}
     for clock in (TIME, WALL):
-        steps, values = history.get(clock, (np.zeros(0, dtype=np.int64), np.zeros(0)))
+        values = history.get(clock, (None, np.zeros(1)))[1]
         base = float(values[-1]) if values.size else 0.0
-        added = base + np.cumsum([r["seconds"] for r in rows])
-        history[clock] = (np.concatenate([steps, [r["iteration"] for r in rows]]).astype(np.int64),
-                          np.concatenate([values, added]))
+        _append(history, clock, [r["iteration"] for r in rows],
+                base + np.cumsum([r["seconds"] for r in rows]))
     for key in sorted({k for r in rows for k in r} - {"iteration", "seconds", TIME, WALL}):
         new = [(r["iteration"], float(r[key])) for r in rows
                if isinstance(r.get(key), (int, float)) and not isinstance(r.get(key), bool)]
-        if not new:
-            continue
-        steps, values = history.get(key, (np.zeros(0, dtype=np.int64), np.zeros(0)))
-        history[key] = (np.concatenate([steps, [s for s, _ in new]]).astype(np.int64),
-                        np.concatenate([values, [v for _, v in new]]))
-    done = rows[-1]["iteration"] if rows else start
+        if new:
+            _append(history, key, [s for s, _ in new], [v for _, v in new])
+    done = rows[-1]["iteration"] if rows else restored
     return dataclasses.replace(run, run_id=f"{run.run_id}-to{done}", history=history,
                                status="FINISHED" if done >= iterations else "KILLED")
 
@@ -93,7 +92,8 @@ def main() -> None:
     ensure_ray()
     algo = build_trial_config(config).build_algo()
     algo.restore_from_path(str(checkpoints[-1].resolve()))
-    print(f"restored {checkpoints[-1].name} at iteration {algo.iteration}", flush=True)
+    restored = algo.iteration
+    print(f"restored {checkpoints[-1].name} at iteration {restored}", flush=True)
     rows: list[dict] = []
     try:
         while algo.iteration < args.iterations:
@@ -106,7 +106,7 @@ def main() -> None:
                 print(algo.iteration, result.get("eval/episode_return_mean"), flush=True)
     finally:
         algo.stop()
-        path, kept = export_merged([extended(run, rows, args.iterations)], args.out,
+        path, kept = export_merged([extended(run, restored, rows, args.iterations)], args.out,
                                    source=SOURCE)
         print(f"wrote {path} ({len(rows)} new iterations; {kept} other runs kept)")
 
