@@ -71,8 +71,10 @@ def test_report_page_renders_in_a_headless_browser(chromium, tracked, tmp_path) 
     assert len(colours) > 100, len(colours)  # figures and text, not a blank page
 
     assert page.title == f"{tracked.experiment}: report"
-    assert page.tables == 5  # comparison, Spearman, final returns, chosen signs, runs
+    # comparison, Spearman, catch share, final returns, chosen signs, runs
+    assert page.tables == 6
     assert "nonlinear N=3" in page.text and "Chosen signs" in page.text
+    assert "Catch share" in page.text
     trial_runs = client.search_runs([exp.experiment_id], filter_string="tags.trial_id != ''")
     assert len(trial_runs) == len(tracked.axes)
     for run in trial_runs:
