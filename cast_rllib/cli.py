@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -123,7 +124,7 @@ def _report(args: argparse.Namespace) -> int:
         print(f"wrote {len(runs)} finished runs of this store and {kept} kept from the file "
               f"to {path}", file=sys.stderr)
     summary = build_report(args.experiment, args.out, tracking_uri=args.mlflow_uri,
-                           ui_base=args.ui_base)
+                           ui_base=args.ui_base, horizon=args.horizon)
     print(json.dumps(summary))
     return 0
 
@@ -224,6 +225,17 @@ def _add_submit(sub) -> None:
     sm.set_defaults(func=_submit)
 
 
+def _env_steps(text: str) -> int:
+    """A positive count of env steps (``1000000``, ``1_000_000`` or ``1e6``)."""
+    try:
+        value = float(text.replace("_", ""))
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 1 and value == int(value)):
+        raise argparse.ArgumentTypeError(f"not a positive whole number of env steps: {text!r}")
+    return int(value)
+
+
 def _add_report(sub) -> None:
     rp = sub.add_parser("report", help="figures and tables of an experiment from MLflow")
     rp.add_argument("--experiment", required=True, help="MLflow experiment (the sweep's name)")
@@ -237,6 +249,10 @@ def _add_report(sub) -> None:
     rp.add_argument("--export", default=None, metavar="FILE.json.gz",
                     help="also write the experiment's finished trials' metric histories to "
                     "this file (to commit; --results rebuilds the report from it anywhere)")
+    rp.add_argument("--horizon", type=_env_steps, default=None, metavar="ENV_STEPS",
+                    help="read every run as it stood at this many env steps (e.g. 1000000 "
+                    "over runs trained to 2M), leaving out the runs that stopped earlier; "
+                    "default: each run to its end")
     rp.add_argument("--ui-base", default="http://127.0.0.1:5000",
                     help="MLflow UI address that index.html links runs to (default "
                     "http://127.0.0.1:5000, where `mlflow ui` serves)")

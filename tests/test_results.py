@@ -305,3 +305,61 @@ def test_a_sweep_spread_over_machines_skips_its_committed_trials_and_accumulates
     from cast_rllib.tune.errors import SweepConfigError
     with pytest.raises(SweepConfigError, match=r"unknown key\(s\) \['skip'\]"):
         parse_sweep({"name": "fig", "grid": {"method": ["gt"]}, "skip": []})
+
+
+def test_runs_read_at_a_horizon_as_they_stood_then() -> None:
+    """``RunData.upto`` cuts every history after the horizon's last iteration (and drops the
+    end-of-run causal mask of a cut run); ``at_horizon`` leaves out the runs that stopped
+    earlier and says so, and refuses a horizon that no run reached."""
+    long, short = _run([1.0, 2.0, 3.0, 4.0], seed=0), _run([5.0, 6.0], seed=1)  # 80k / 40k
+    long.causal_mask = short.causal_mask = {"soft": [[0.5]]}
+    cut = long.upto(60_000)  # 30 iterations, 3 evaluations
+    assert all(x.max() == 30 for x, _ in cut.history.values())
+    assert S.final_return(cut) == 2.0 and cut.causal_mask is None
+    assert S.final_return(long) == 2.5 and long.causal_mask is not None  # the run unchanged
+    assert short.upto(40_000) is short  # nothing beyond the horizon: the run itself
+    kept, note = S.at_horizon([long, short], 60_000)
+    assert [r.seed for r in kept] == [0] and S.final_return(kept[0]) == 2.0
+    assert note == ("Read at 60,000 env steps; 1 finished runs that stopped earlier "
+                    "left out.")
+    with pytest.raises(ValueError, match="--horizon 90,000: none of the 2 finished runs"):
+        S.at_horizon([long, short], 90_000)
+
+
+def test_a_report_at_a_horizon_reads_every_table_there(tmp_path, capsys) -> None:
+    """`cast-rllib report --horizon`: the comparison's final return is the mean of the
+    evaluations up to the horizon, the page and summary say where it was read, the files go
+    to the parent run's ``report/at_<horizon>`` beside the full report; a horizon no run
+    reached or not a count of env steps is refused."""
+    import csv
+
+    from mlflow.tracking import MlflowClient
+
+    from cast_rllib.cli import main
+    from tracked_store import write_store
+
+    tracked = write_store(tmp_path / "store", iterations=4)  # 2000 env steps an iteration
+    out = tmp_path / "at"
+    assert main(["report", "--experiment", tracked.experiment, "--out", str(out),
+                 "--mlflow-uri", tracked.uri, "--horizon", "4e3"]) == 0
+    with (out / "comparison.csv").open() as fh:
+        table = {row["method"]: row["final return"] for row in csv.DictReader(fh)}
+    finals: dict[str, list[float]] = {}
+    for trial, axes in tracked.axes.items():  # the first 2 of 4 evaluations
+        values = [v for it, v in tracked.logged[trial]["eval/episode_return_mean"] if it <= 2]
+        finals.setdefault(axes["method"], []).append(np.mean(values))
+    assert table == {m: f"{np.mean(v):.1f} ± {np.std(v):.1f}" for m, v in finals.items()}
+    note = "Read at 4,000 env steps; 0 finished runs that stopped earlier left out."
+    assert note in (out / "summary.md").read_text()
+    assert note in (out / "index.html").read_text()
+    client = MlflowClient(tracked.uri)
+    parent = json.loads(capsys.readouterr().out)["report_run_id"]
+    assert {a.path for a in client.list_artifacts(parent, "report")} == {"report/at_4000"}
+    assert main(["report", "--experiment", tracked.experiment, "--out", str(tmp_path / "x"),
+                 "--mlflow-uri", tracked.uri, "--horizon", "10000"]) == 2
+    assert "--horizon 10,000: none of the 4 finished runs" in capsys.readouterr().err
+    for bad in ("0", "1.5", "abc"):
+        with pytest.raises(SystemExit):
+            main(["report", "--experiment", tracked.experiment, "--out", str(tmp_path / "y"),
+                  "--horizon", bad])
+        assert "not a positive whole number of env steps" in capsys.readouterr().err

@@ -8,7 +8,9 @@ Files: ``learning_curves.png`` (Fig. 3), ``spearman.md`` + ``spearman.csv`` (Tab
 are present), ``summary.md`` (final returns, chosen signs, run counts) and ``index.html`` (all
 of them on one self-contained page, with links to the runs in the MLflow UI). Missing data is
 never a crash: tables mark it "—", the learning-curve figures keep only the variants and N
-that have data.
+that have data. With ``horizon`` every file reads the runs as they stood at that many env
+steps (:meth:`RunData.upto`), e.g. the 1M reading of runs trained to 2M; runs that stopped
+earlier are left out (counted on the page and in ``summary.md``).
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from cast_rllib.report.data import (CATCH_SHARE, RETURN, SPEARMAN, STEPS, TIME, 
 from cast_rllib.report.figures import (ABLATION_METHODS, N_VALUES, VARIANTS, causal_figure,
                                        curves_figure, final_metric_table)
 from cast_rllib.report.html import DEFAULT_UI_BASE, write_index
-from cast_rllib.report.summaries import (LIVE_STEPS, choose_signs, final_return,
+from cast_rllib.report.summaries import (LIVE_STEPS, at_horizon, choose_signs, final_return,
                                         too_short_note)
 from cast_rllib.tracking.parent import REPORT_DIR, find_sweep_parent, report_run
 
@@ -52,7 +54,8 @@ def _md_table(header: list[str], rows: list[list[str]]) -> str:
 
 def build_report(experiment: str, out_dir: str | Path, tracking_uri: str | None = None,
                  workdir: str | Path = ".", log_to_mlflow: bool = True,
-                 ui_base: str = DEFAULT_UI_BASE) -> dict[str, object]:
+                 ui_base: str = DEFAULT_UI_BASE,
+                 horizon: int | None = None) -> dict[str, object]:
     from cast_rllib.envs import PredatorPreyEnv
     from cast_rllib.envs.physics import predator_prey_truth_mask
 
@@ -60,13 +63,15 @@ def build_report(experiment: str, out_dir: str | Path, tracking_uri: str | None 
     out.mkdir(parents=True, exist_ok=True)
     all_runs = load_runs(experiment, tracking_uri, workdir, keys=REPORT_KEYS)
     selection = select_runs(all_runs)
-    runs, signs = choose_signs(selection.runs)
+    finished, at = ((selection.runs, "") if horizon is None
+                    else at_horizon(selection.runs, horizon))
+    runs, signs = choose_signs(finished)
     methods = _ordered({r.method for r in runs})
     files = []
 
     if curves_figure(runs, methods, out / "learning_curves.png",
                      f"{experiment}: evaluation return (EMA over 10 points, mean ± std over "
-                     "seeds)"):
+                     "seeds)" + ("" if horizon is None else f" to {horizon:,} env steps")):
         files.append("learning_curves.png")
     ablation = [m for m in ABLATION_METHODS if m in methods]
     if len(ablation) >= 2 and any(m.startswith("gt") for m in ablation) and curves_figure(
@@ -108,7 +113,8 @@ def build_report(experiment: str, out_dir: str | Path, tracking_uri: str | None 
             files.append(f"causal_structure_N{n}.png")
 
     short = too_short_note(runs)
-    (out / "summary.md").write_text(_summary(experiment, selection, runs, methods, signs, short))
+    note = " ".join(filter(None, (at, short)))
+    (out / "summary.md").write_text(_summary(experiment, selection, runs, methods, signs, note))
     files.append("summary.md")
     client, experiment_id = _client(experiment, tracking_uri, workdir)
     # the run that holds the report (the sweep's parent), linked from the page
@@ -116,16 +122,17 @@ def build_report(experiment: str, out_dir: str | Path, tracking_uri: str | None 
                        else (find_sweep_parent(client, experiment_id), False))
     files.append(write_index(out, experiment, experiment_id, files, all_runs,
                              {r.run_id for r in runs}, ui_base, holder_run_id=holder,
-                             note=short))  # shows all
-    if log_to_mlflow:
+                             note=note))  # shows all
+    if log_to_mlflow:  # a reading at a horizon beside the full report, not over it
+        folder = REPORT_DIR if horizon is None else f"{REPORT_DIR}/at_{horizon}"
         for name in files:
-            client.log_artifact(holder, str(out / name), REPORT_DIR)
+            client.log_artifact(holder, str(out / name), folder)
         if created:
             client.set_terminated(holder, "FINISHED")
     return {"out_dir": str(out), "files": files, "runs": len(all_runs),
             "runs_used": len(selection.runs), "unfinished": selection.unfinished,
             "duplicates": selection.duplicates, "report_run_id": holder,
-            "too_short": bool(short)}
+            "too_short": bool(short), "horizon": horizon}
 
 
 def _client(experiment: str, tracking_uri: str | None, workdir: str | Path):
@@ -139,7 +146,7 @@ def _client(experiment: str, tracking_uri: str | None, workdir: str | Path):
     return client, client.get_experiment_by_name(experiment).experiment_id
 
 
-def _summary(experiment, selection, runs, methods, signs, short: str) -> str:
+def _summary(experiment, selection, runs, methods, signs, note: str) -> str:
     header = ["method"] + [f"{v} N={n}" for v in VARIANTS for n in N_VALUES]
     rows = []
     for method in methods:
@@ -154,7 +161,7 @@ def _summary(experiment, selection, runs, methods, signs, short: str) -> str:
         rows.append(row)
     sign_rows = [[m, str(n), v, str(s), str(sign)]
                  for (m, n, v, s), sign in sorted(signs.items(), key=lambda kv: str(kv[0]))]
-    return (f"# Summary of {experiment}\n\n" + (f"**{short}**\n\n" if short else "") +
+    return (f"# Summary of {experiment}\n\n" + (f"**{note}**\n\n" if note else "") +
             f"Runs: {selection.describe()}; after the sign search: {len(runs)}.\n\n"
             "## Final evaluation return Q (mean of the last 5 evaluations; mean ± std over "
             "seeds, number of seeds)\n\n" + _md_table(header, rows) +

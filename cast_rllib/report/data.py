@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +42,18 @@ class RunData:
         _, values = self.curve(key)
         values = values[np.isfinite(values)]
         return float(values[-last:].mean()) if values.size else math.nan
+
+    def upto(self, env_steps: float) -> RunData:
+        """The run as it stood at ``env_steps`` env steps: every history cut after the last
+        iteration logged at or before them. A run that trained beyond them loses its causal
+        mask (the artifact is the end of the run's), one that did not is itself."""
+        iters, steps = self.curve(STEPS)
+        ok = np.isfinite(steps) & (steps <= env_steps)
+        if ok.all():
+            return self
+        last = iters[ok].max() if ok.any() else 0
+        return replace(self, causal_mask=None, history={
+            key: (x[x <= last], y[x <= last]) for key, (x, y) in self.history.items()})
 
 
 def _per_step(points) -> tuple[np.ndarray, np.ndarray]:

@@ -56,6 +56,17 @@ def reached(run: RunData, horizon: float) -> bool:
     return bool(steps.size) and float(np.nanmax(steps)) >= horizon
 
 
+def at_horizon(runs: list[RunData], horizon: int) -> tuple[list[RunData], str]:
+    """The runs as they stood at ``horizon`` env steps (:meth:`RunData.upto`), those that
+    stopped earlier left out, and a note that says so (ValueError when none reached it)."""
+    kept = [r.upto(horizon) for r in runs if reached(r, horizon)]
+    if not kept:
+        raise ValueError(f"--horizon {horizon:,}: none of the {len(runs)} finished runs "
+                         "reached that many env steps")
+    return kept, (f"Read at {horizon:,} env steps; {len(runs) - len(kept)} finished runs "
+                  "that stopped earlier left out.")
+
+
 def final_return(run: RunData, horizon: float | None = None,
                  last: int = FINAL_EVALUATIONS) -> float:
     """Mean of the last ``last`` evaluation returns at or before ``horizon`` (NaN if none)."""
