@@ -324,6 +324,8 @@ def test_runs_read_at_a_horizon_as_they_stood_then() -> None:
                     "left out.")
     with pytest.raises(ValueError, match="--horizon 90,000: none of the 2 finished runs"):
         S.at_horizon([long, short], 90_000)
+    with pytest.raises(ValueError, match="not a positive number of env steps"):
+        S.at_horizon([long, short], 0)
 
 
 def test_a_report_at_a_horizon_reads_every_table_there(tmp_path, capsys) -> None:

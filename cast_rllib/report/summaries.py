@@ -59,6 +59,8 @@ def reached(run: RunData, horizon: float) -> bool:
 def at_horizon(runs: list[RunData], horizon: int) -> tuple[list[RunData], str]:
     """The runs as they stood at ``horizon`` env steps (:meth:`RunData.upto`), those that
     stopped earlier left out, and a note that says so (ValueError when none reached it)."""
+    if not horizon >= 1:
+        raise ValueError(f"--horizon {horizon}: not a positive number of env steps")
     kept = [r.upto(horizon) for r in runs if reached(r, horizon)]
     if not kept:
         raise ValueError(f"--horizon {horizon:,}: none of the {len(runs)} finished runs "
