@@ -71,8 +71,8 @@ def test_report_page_renders_in_a_headless_browser(chromium, tracked, tmp_path) 
     assert len(colours) > 100, len(colours)  # figures and text, not a blank page
 
     assert page.title == f"{tracked.experiment}: report"
-    # comparison, Spearman, catch share, final returns, chosen signs, runs
-    assert page.tables == 6
+    # comparison, Spearman, catch share, catches, final returns, chosen signs, runs
+    assert page.tables == 7
     assert "nonlinear N=3" in page.text and "Chosen signs" in page.text
     assert "Catch share" in page.text
     trial_runs = client.search_runs([exp.experiment_id], filter_string="tags.trial_id != ''")

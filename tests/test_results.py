@@ -167,7 +167,14 @@ def test_a_report_of_runs_too_short_to_rank_says_so(tmp_path) -> None:
     logged = [np.mean([v for _, v in tracked.logged[trial]["decomposition/catch_share"]])
               for trial, axes in tracked.axes.items() if axes["method"] == "cast"]
     assert shares == {"cast": f"{np.mean(logged):.2f} ± {np.std(logged):.2f}", "episodic": "—"}
-    assert {"catch_share.md", "spearman.md"} <= set(out["files"])
+    assert {"catch_share.md", "spearman.md", "catches.md"} <= set(out["files"])
+    with (tmp_path / "report" / "catches.csv").open() as fh:  # every method's policy
+        catches = {row["method"]: row["nonlinear N=3"] for row in csv.DictReader(fh)}
+    for method in catches:
+        logged = [np.mean([v for _, v in tracked.logged[trial]["eval/catches_per_episode"]])
+                  for trial, axes in tracked.axes.items() if axes["method"] == method]
+        assert catches[method] == f"{np.mean(logged):.2f} ± {np.std(logged):.2f}"
+    assert set(catches) == {"cast", "episodic"}
 
 
 def test_the_comparison_ranks_both_summaries_and_places_each_method_in_the_gap() -> None:

@@ -55,6 +55,7 @@ def write_store(workdir: Path, experiment: str = "smoke", iterations: int = 3,
                       "time_total_s": 1.5 * it,
                       "eval/episode_return_mean": float(rng.normal(-40 + 5 * it, 3)),
                       "train/episode_return_mean": float(rng.normal(-45 + 5 * it, 3)),
+                      "eval/catches_per_episode": float(rng.uniform(0.0, 3.0)),
                       "decomposition/spearman_individual": float(rng.uniform(0.2, 0.9))}
             if axes["method"] == "cast":  # a learned reward's catch share (episodic: none)
                 result["decomposition/catch_share"] = float(rng.uniform(0.1, 0.6))

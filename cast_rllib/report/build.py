@@ -3,7 +3,8 @@ artifacts (folder ``report/``) of the sweep's parent run in the same MLflow expe
 new ``report`` run where the experiment has no parent run, e.g. a store from before them).
 
 Files: ``learning_curves.png`` (Fig. 3), ``spearman.md`` + ``spearman.csv`` (Table A1),
-``catch_share.md`` + ``.csv`` (the same layout, the live catch share),
+``catch_share.md`` + ``.csv`` (the same layout, the live catch share), ``catches.md`` + ``.csv``
+(the same layout, the evaluation's catches per episode, any method),
 ``causal_structure_N{n}.png`` (Fig. 4), ``ablation.png`` (Fig. A2, when the ablation methods
 are present), ``summary.md`` (final returns, chosen signs, run counts) and ``index.html`` (all
 of them on one self-contained page, with links to the runs in the MLflow UI). Missing data is
@@ -22,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from cast_rllib.report.comparison import HEADER, comparison, table
-from cast_rllib.report.data import (CATCH_SHARE, RETURN, SPEARMAN, STEPS, TIME, WALL, load_runs,
-                                    select_runs)
+from cast_rllib.report.data import (CATCH_SHARE, CATCHES, RETURN, SPEARMAN, STEPS, TIME, WALL,
+                                    load_runs, select_runs)
 from cast_rllib.report.figures import (ABLATION_METHODS, N_VALUES, VARIANTS, causal_figure,
                                        curves_figure, final_metric_table)
 from cast_rllib.report.html import DEFAULT_UI_BASE, write_index
@@ -31,13 +32,15 @@ from cast_rllib.report.summaries import (LIVE_STEPS, at_horizon, choose_signs, f
                                         too_short_note)
 from cast_rllib.tracking.parent import REPORT_DIR, find_sweep_parent, report_run
 
-REPORT_KEYS = (RETURN, SPEARMAN, CATCH_SHARE, STEPS, TIME, WALL)  # the histories a report reads
-# (metric, file name, title) of the learned rewards' tables: how well each ranks the true
-# individual rewards (Table A1) and how much of it lands on the catches
-CREDIT_TABLES = ((SPEARMAN, "spearman", "Spearman's rank correlation with the true individual "
-                  "reward"),
-                 (CATCH_SHARE, "catch_share", "Catch share: the share of a catching predator's "
-                  "episode reward on its catch steps"))
+REPORT_KEYS = (RETURN, SPEARMAN, CATCH_SHARE, CATCHES, STEPS, TIME, WALL)  # histories read
+# (metric, file name, title) of the tables of a metric's final value: the learned rewards' credit
+# (how well each ranks the true individual rewards, Table A1, and how much of it lands on the
+# catches), and what the policies do with it (catches per evaluation episode, any method)
+FINAL_TABLES = ((SPEARMAN, "spearman", "Spearman's rank correlation with the true individual "
+                 "reward"),
+                (CATCH_SHARE, "catch_share", "Catch share: the share of a catching predator's "
+                 "episode reward on its catch steps"),
+                (CATCHES, "catches", "Catches per episode of the greedy evaluation"))
 METHOD_ORDER = ("cast", "cast_l", "ca_t", "stas", "qmix", "coma", "sqddpg", "gt", "gt_trans",
                 "gt_team", "gt_rank", "episodic")
 
@@ -92,7 +95,7 @@ def build_report(experiment: str, out_dir: str | Path, tracking_uri: str | None 
         writer.writerows(comparison_rows)
     files += ["comparison.md", "comparison.csv"]
 
-    for key, name, title in CREDIT_TABLES:
+    for key, name, title in FINAL_TABLES:
         header, rows = final_metric_table(runs, methods, key)
         (out / f"{name}.md").write_text(
             f"# {title} ({experiment})\n\n"

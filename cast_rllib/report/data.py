@@ -16,6 +16,7 @@ SPEARMAN = "decomposition/spearman_individual"
 # the share of a catching predator's episode reward on its catch steps (live, evaluation only;
 # decomposition.metrics.catch_credit)
 CATCH_SHARE = "decomposition/catch_share"
+CATCHES = "eval/catches_per_episode"  # the greedy policy's catches, any method
 STEPS = "env_steps"
 TIME = "time_total_s"  # Tune's clock: the trial's step() calls only
 WALL = "wall_total_s"  # the trial's wall clock (:func:`wall_history`; decision "wall-clock")
