@@ -8,8 +8,8 @@ costs its first half again; this restores the trial's last checkpoint (its Tune 
 trial gives), and writes the whole history, the trial's committed first part (``--results``,
 the sweep's results file) followed by the new iterations, into a results file
 (``report.results``; ``--out``: the runs it holds of other trials are kept, so one file
-collects a sweep's continued trials) that ``benchmarks/learning.py --results`` reads beside
-other runs (its tables read every run at each horizon).
+collects a sweep's continued trials) that ``cast-rllib report --results ... --horizon`` reads
+beside other runs at one horizon (benchmarks/README.md, "The paper's comparison").
 
     python benchmarks/probes/continue_trial.py TRIAL_DIR --results \\
         benchmarks/results/figure3.json.gz --iterations 1000 \\
