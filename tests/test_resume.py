@@ -4,6 +4,8 @@ state (decision "exact-resume")."""
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import torch
@@ -42,18 +44,17 @@ def test_env_rng_state_continues_the_episodes_exactly() -> None:
     assert not np.array_equal(np.stack(play(other, 1)), np.stack(play(env, 1)))
 
 
-def _config(method: str, prey: str):
+def _config(method: str, prey: str, runners: int = 0):
+    harness = {"evaluation_interval": 1, "evaluation_episodes": 3, "num_env_runners": runners}
     if method == "qmix":
         from cast_rllib.algorithms.team import team_config
 
         return team_config("qmix", 3, "nonlinear", seed=3, env_config={"prey_policy": prey},
-                           harness={"num_envs_per_env_runner": 2, "evaluation_interval": 1,
-                                    "evaluation_episodes": 3},
+                           harness={"num_envs_per_env_runner": 2, **harness},
                            settings={"batch_episodes": 4, "learning_starts_episodes": 4,
                                      "updates_per_iteration": 2}, train_batch_size=100)
     return tiny_config(method, variant="nonlinear", seed=3, env_config={"prey_policy": prey},
-                       redistribution=FAST_FIT if method == "cast" else None,
-                       ppo={"evaluation_interval": 1, "evaluation_episodes": 3})
+                       redistribution=FAST_FIT if method == "cast" else None, ppo=harness)
 
 
 def _train(algo, iterations: int):
@@ -62,22 +63,23 @@ def _train(algo, iterations: int):
     return [[r[k] for k in KEYS] for r in results], weights
 
 
-def _goes_on_as_the_uninterrupted_run(method: str, prey: str, save, load) -> None:
+def _goes_on_as_the_uninterrupted_run(method: str, prey: str, save, load,
+                                      runners: int = 0) -> None:
     """4 straight iterations == 2, ``save(algo)``, a fresh algorithm, ``load(algo, saved)``, 2
     more: the same sampled and evaluation returns and the same weights, bit for bit."""
-    straight = _config(method, prey).build_algo()
+    straight = _config(method, prey, runners).build_algo()
     try:
         expected, weights = _train(straight, 4)
     finally:
         straight.stop()
-    first = _config(method, prey).build_algo()
+    first = _config(method, prey, runners).build_algo()
     try:
         head, _ = _train(first, 2)
         saved = save(first)
     finally:
         first.stop()
     assert head == expected[:2]
-    resumed = _config(method, prey).build_algo()
+    resumed = _config(method, prey, runners).build_algo()
     try:
         load(resumed, saved)
         tail, resumed_weights = _train(resumed, 2)
@@ -103,3 +105,21 @@ def test_a_state_set_in_memory_goes_on_as_the_uninterrupted_one(method) -> None:
     evaluation returns differ) and resets the runner's env-step count (QMIX's epsilon)."""
     _goes_on_as_the_uninterrupted_run(method, "random", lambda algo: algo.get_state(),
                                       lambda algo, state: algo.set_state(state))
+
+
+@pytest.mark.parametrize("method", ["gt", "cast", "qmix"])
+def test_a_run_with_a_remote_env_runner_restores_exactly(tmp_path, method) -> None:
+    """``num_env_runners=1``: the remote runner (its own actor process) samples, and RLlib's
+    checkpoint holds no state of it; the algorithm's state carries its generators. Under the
+    project's Ray (``PYTHONHASHSEED=0`` for its workers: decision "hash-seed"), as a sweep runs
+    it."""
+    import ray
+
+    from cast_rllib.ray_session import ensure_ray
+
+    if ray.is_initialized() and os.environ.get("PYTHONHASHSEED") is None:
+        ray.shutdown()  # a Ray whose workers would draw their own hash seeds
+    ensure_ray()
+    _goes_on_as_the_uninterrupted_run(
+        method, "random", lambda algo: algo.save_to_path(str(tmp_path / "ckpt")),
+        lambda algo, path: algo.restore_from_path(path), runners=1)

@@ -18,8 +18,10 @@ harness's ``reseed_every_sample``) asks for RLlib's behaviour; decision "env-see
 Its state (``get_state``, so RLlib's checkpoints) adds what RLlib's leaves out and a resumed
 run needs to continue bit for bit: the sub-envs' generators (envs with ``rng_state`` /
 ``set_rng_state``, such as Predator-Prey) and, for the training runner of the trainer's own
-process (``num_env_runners=0``, where the learner of ``num_learners=0`` samples and shuffles
-too), the process's torch, numpy and Python generators; decision "exact-resume".
+process (where the learner of ``num_learners=0`` shuffles its minibatches, and samples with
+``num_env_runners=0``) and for every remote runner (its own actor process), the process's
+torch, numpy and Python generators; the algorithm's state carries the remote runners' part
+(``ExactSetStateMixin``); decision "exact-resume".
 """
 
 from __future__ import annotations
@@ -78,7 +80,8 @@ class CountingMultiAgentEnvRunner(MultiAgentEnvRunner):
     # ------------------------------------------------------------------ state
     def get_state(self, components=None, *, not_components=None, **kwargs) -> dict[str, Any]:
         state = super().get_state(components, not_components=not_components, **kwargs)
-        state[RNG_STATE_KEY] = self.rng_state()
+        if self._check_component(RNG_STATE_KEY, components, not_components):
+            state[RNG_STATE_KEY] = self.rng_state()  # not in the connector-only syncs
         return state
 
     def set_state(self, state: dict[str, Any]) -> None:
@@ -94,7 +97,9 @@ class CountingMultiAgentEnvRunner(MultiAgentEnvRunner):
         return subs if subs and all(hasattr(e, "rng_state") for e in subs) else None
 
     def _owns_process(self) -> bool:
-        return not self.config.in_evaluation and not self.worker_index
+        """A remote runner (``worker_index`` >= 1) is its own actor process; of the trainer
+        process's runners, the training one owns the process's generators."""
+        return bool(self.worker_index) or not self.config.in_evaluation
 
     def rng_state(self) -> dict[str, Any]:
         """The random state a resumed run needs (see the module docstring)."""
