@@ -25,6 +25,7 @@ SLOW_TESTS = {
     "test_same_seed_same_outputs_and_different_seed_differs",
     "test_inv_restarts_keep_the_lowest_heldout_elbo_in_the_first_fit_only",
     "test_mask_lr_steps_phi_cau_alone_at_its_own_rate",
+    "test_a_run_with_a_remote_env_runner_restores_exactly",  # test_resume: a Ray in a child
 }
 # A test whose own code builds an algorithm or starts Ray is slow wherever it is.
 SLOW_CALLS = ("build_algo(", "ensure_ray(", "run_sweep(", "ray.init(")

@@ -107,19 +107,36 @@ def test_a_state_set_in_memory_goes_on_as_the_uninterrupted_one(method) -> None:
                                       lambda algo, state: algo.set_state(state))
 
 
-@pytest.mark.parametrize("method", ["gt", "cast", "qmix"])
-def test_a_run_with_a_remote_env_runner_restores_exactly(tmp_path, method) -> None:
-    """``num_env_runners=1``: the remote runner (its own actor process) samples, and RLlib's
-    checkpoint holds no state of it; the algorithm's state carries its generators. Under the
-    project's Ray (``PYTHONHASHSEED=0`` for its workers: decision "hash-seed"), as a sweep runs
-    it."""
-    import ray
-
-    from cast_rllib.ray_session import ensure_ray
-
-    if ray.is_initialized() and os.environ.get("PYTHONHASHSEED") is None:
-        ray.shutdown()  # a Ray whose workers would draw their own hash seeds
-    ensure_ray()
+_REMOTE_SCRIPT = """
+import sys
+sys.path[:0] = [{tests!r}]
+from cast_rllib.ray_session import ensure_ray
+from test_resume import _goes_on_as_the_uninterrupted_run
+ensure_ray()
+for method in {methods!r}:
     _goes_on_as_the_uninterrupted_run(
-        method, "random", lambda algo: algo.save_to_path(str(tmp_path / "ckpt")),
+        method, "random", lambda algo: algo.save_to_path({ckpt!r} + method),
         lambda algo, path: algo.restore_from_path(path), runners=1)
+    print("EXACT", method, flush=True)
+"""
+
+
+def test_a_run_with_a_remote_env_runner_restores_exactly(tmp_path) -> None:
+    """``num_env_runners=1``: the remote runner (its own actor process) samples, and RLlib's
+    checkpoint holds no state of it; the algorithm's state carries its generators (gt, cast,
+    QMIX). In a fresh process under the project's own local Ray, as a sweep runs it: its
+    workers get ``PYTHONHASHSEED=0`` (decision "hash-seed"; a remote runner is a new process),
+    and this process's Ray, whatever an earlier test made of it, stays as it is."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    methods = ["gt", "cast", "qmix"]
+    script = _REMOTE_SCRIPT.format(tests=str(Path(__file__).parent), methods=methods,
+                                   ckpt=str(tmp_path / "ckpt_"))
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("PYTHONHASHSEED", "RAY_ADDRESS", "RAY_AUTH_MODE", "RAY_AUTH_TOKEN_PATH")}
+    done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                          text=True, timeout=900)
+    exact = [line.split()[1] for line in done.stdout.splitlines() if line.startswith("EXACT")]
+    assert done.returncode == 0 and exact == methods, done.stderr[-3000:]

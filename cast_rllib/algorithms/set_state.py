@@ -20,11 +20,12 @@ from __future__ import annotations
 from typing import Any
 
 from ray.rllib.core import COMPONENT_EVAL_ENV_RUNNER, COMPONENT_METRICS_LOGGER
+from ray.rllib.env.env_runner_group import EnvRunnerGroup
 
 REMOTE_RNG_KEY = "cast_remote_runners_rng"  # {group: {worker_index: rng_state}}
 
 
-def _remote_rng_states(group) -> dict[int, Any]:
+def _remote_rng_states(group: EnvRunnerGroup | None) -> dict[int, Any]:
     """``{worker_index: rng_state}`` of the group's healthy remote runners that keep one."""
     if group is None or not group.num_remote_env_runners():
         return {}
@@ -34,7 +35,7 @@ def _remote_rng_states(group) -> dict[int, Any]:
     return {index: rng for index, rng in pairs if rng is not None}
 
 
-def _set_remote_rng_states(group, states: dict[int, Any]) -> None:
+def _set_remote_rng_states(group: EnvRunnerGroup | None, states: dict[int, Any]) -> None:
     if group is None or not states or not group.num_remote_env_runners():
         return
 
@@ -48,7 +49,7 @@ def _set_remote_rng_states(group, states: dict[int, Any]) -> None:
 class ExactSetStateMixin:
     """Put before the RLlib ``Algorithm`` class in the bases."""
 
-    def _runner_groups(self) -> dict[str, Any]:
+    def _runner_groups(self) -> dict[str, EnvRunnerGroup | None]:
         return {"training": getattr(self, "env_runner_group", None),
                 "evaluation": getattr(self, "eval_env_runner_group", None)}
 
