@@ -11,7 +11,9 @@ import torch
 
 from cast_rllib.decomposition import RewardDecomposer, STASConfig, STASModel
 from cast_rllib.decomposition.metrics import return_r2, spearman
-from cast_rllib.decomposition.stas import all_subset_masks, bernoulli_masks, coalition_masks
+from cast_rllib.decomposition.dropout import bit_dropout, bit_mask
+from cast_rllib.decomposition.stas import (NETWORKS, all_subset_masks, bernoulli_masks,
+                                           coalition_masks)
 from cast_rllib.decomposition.synthetic import synthetic_batch
 from rllib_helpers import tiny_config
 
@@ -87,7 +89,7 @@ def test_dropout_is_on_in_training_and_off_at_inference() -> None:
 
 
 @pytest.mark.parametrize("key, value", [("coalitions", "shapley"), ("dropout", 1.0),
-                                        ("dropout", -0.1)])
+                                        ("dropout", -0.1), ("dropout_masks", "numpy")])
 def test_bad_coalition_or_dropout_settings_raise(key, value) -> None:
     with pytest.raises(ValueError, match=f"STASConfig.{key}"):
         _config(**{key: value})
@@ -144,13 +146,14 @@ def test_the_budget_is_fits_and_older_states_load() -> None:
     state["config"].update(sign=-1, batch_size=256, steps=50, val_fraction=0.0,
                            val_max_episodes=None, use_next_obs=False, align_agents=True,
                            obs_norm_eps=1e-4, obs_vector_eps=1e-3)
-    for key in ("coalitions", "dropout", "form"):  # added since: an older state has none
+    for key in ("coalitions", "dropout", "form", "dropout_masks"):  # added since
         del state["config"][key]
     with pytest.raises(ValueError, match="saved form='skip' differs from this model's 'code'"):
         STASModel(_config(seed=5)).load_state_dict(state)
     clone = STASModel(_config(seed=5, form="skip"))
     clone.load_state_dict(state)
     np.testing.assert_array_equal(clone.redistribute(batch), model.redistribute(batch))
+    assert clone.config.dropout_masks == clone.net.dropout_masks == "torch"  # its masks' stream
     state["config"]["use_next_obs"] = True
     with pytest.raises(ValueError, match="saved with STASConfig.use_next_obs=True"):
         clone.load_state_dict(state)
@@ -185,3 +188,62 @@ def test_the_code_form_averages_inference_over_every_agent_order() -> None:
     torch.testing.assert_close(every, mean)
     with pytest.raises(ValueError, match="STASConfig.form"):
         _config(form="stas")
+
+
+def test_bit_masks_are_fair_independent_coins_and_seeded() -> None:
+    """At rate 0.5 a mask entry is one bit of a random 64-bit word, scaled by 2: every bit
+    position is used, each is 1 half of the time, neighbours are uncorrelated, and the draw
+    follows torch's seeded global RNG. Other rates are torch's dropout."""
+    torch.manual_seed(0)
+    shape = torch.Size([1000, 64 * 20 + 7])  # not a multiple of 64: the tail is cut
+    mask = bit_mask(shape, torch.device("cpu"))
+    assert mask.shape == shape and set(mask.unique().tolist()) == {0.0, 2.0}
+    kept = (mask > 0).float()
+    assert abs(float(kept.mean()) - 0.5) < 0.005
+    per_bit = kept.view(-1)[: kept.numel() // 64 * 64].view(-1, 64).mean(dim=0)
+    assert float(per_bit.sub(0.5).abs().max()) < 0.03  # every bit of a word, fairly
+    flat = kept.view(-1) - 0.5
+    for lag in (1, 8, 64):
+        assert abs(float((flat[:-lag] * flat[lag:]).mean()) * 4) < 0.01
+    torch.manual_seed(0)
+    assert torch.equal(mask, bit_mask(shape, torch.device("cpu")))
+    x = torch.randn(50, 40, requires_grad=True)
+    torch.manual_seed(1)
+    out = bit_dropout(x, 0.5, training=True)
+    out.sum().backward()
+    assert torch.equal(x.grad, (out != 0).float() * 2) and torch.equal(out[out != 0],
+                                                                       (2 * x)[out != 0])
+    assert bit_dropout(x, 0.5, training=False) is x
+    torch.manual_seed(2)
+    other = bit_dropout(x, 0.3, training=True)
+    torch.manual_seed(2)
+    assert torch.equal(other, torch.nn.functional.dropout(x, 0.3, training=True))
+
+
+@pytest.mark.parametrize("form", ["code", "skip"])
+def test_the_bit_mask_forward_computes_torchs_forward(form) -> None:
+    """``dropout_masks="bits"`` runs the temporal layers through this package's forward: with
+    the same parameters it gives torch's output and gradients (dropout off, variable
+    lengths); with dropout on it drops entries as torch's does, at rate 0.5."""
+    batch, _ = synthetic_batch(24, variable_length=True, seed=3, **SIZES)
+    nets = {masks: NETWORKS[form](_config(form=form, dropout_masks=masks, dropout=0.0), 8)
+            for masks in ("torch", "bits")}
+    nets["bits"].load_state_dict(nets["torch"].state_dict())
+    model = STASModel(_config(form=form))
+    model._update_statistics(batch)
+    inp = model._inputs(batch, np.arange(24))
+    orders = model._eval_orders
+    outs, grads = {}, {}
+    for masks, net in nets.items():
+        net.train()
+        out = net(inp.x, inp.a, inp.m, all_subset_masks(3), orders) * inp.m[..., None]
+        grads[masks] = torch.autograd.grad(out.square().sum(), list(net.parameters()))
+        outs[masks] = out.detach()
+    torch.testing.assert_close(outs["bits"], outs["torch"], rtol=1e-5, atol=1e-5)
+    for a, b in zip(grads["bits"], grads["torch"]):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    dropped = NETWORKS[form](_config(form=form), 8).train()  # rate 0.5, bit masks
+    torch.manual_seed(0)
+    with torch.no_grad():
+        a, b = (dropped(inp.x, inp.a, inp.m, all_subset_masks(3), orders) for _ in range(2))
+    assert not torch.equal(a, b) and bool(torch.isfinite(a).all())

@@ -29,6 +29,8 @@ Dropout (``dropout``, the STAS code's ``emb_dropout`` 0.5, ``mard.py:51,71-72``)
 STAS code applies it, not on the input embedding: the attention weights, the attention output
 and the feed-forward output of every temporal layer and of the Shapley block
 (``STAS/models/reward_model/mard/modules.py:16-18,52-54,81,105-107,136,156,185``).
+Its masks are drawn from random bits (``dropout_masks = "bits"``,
+:mod:`cast_rllib.decomposition.dropout`; decision "stas-dropout-masks").
 
 Inference is deterministic (eval mode: no dropout; the reference code samples coalitions and
 agent orders there too): with ``N <= exact_shapley_max_agents`` the average is exact, over
@@ -55,7 +57,9 @@ from cast_rllib.configuration import ANY, check_keys, without_removed
 from cast_rllib.decomposition.base import DecomposerBase, Inputs, cpu_state
 from cast_rllib.decomposition.batch import TrajectoryBatch
 from cast_rllib.decomposition.config import COMMON_REMOVED, budget_removed
+from cast_rllib.decomposition.dropout import bit_dropout
 from cast_rllib.decomposition.features import check_obs_vectors
+from cast_rllib.decomposition.temporal import DROPOUT_MASKS, build_temporal, run_temporal
 
 # The default fit budget (the STAS code's settings), for offline use; under RLlib the
 # connector passes its own (decision "fit-budget"): its trans_steps are STAS's updates.
@@ -89,6 +93,11 @@ class STASConfig:
     # (ours before; a state saved without this key loads with the default).
     coalitions: str = "bernoulli"
     dropout: float = 0.5  # STAS code's emb_dropout (mard.py:51,71-72); where: module docstring
+    # ours: how the dropout masks are drawn in training, "bits" (one bit of a random 64-bit word
+    # per entry: Bernoulli(0.5), faster updates, benchmarks/stas_update.py) or "torch" (torch's
+    # dropout and encoder forward; a state saved without this key has it). Decision
+    # "stas-dropout-masks".
+    dropout_masks: str = "bits"
     # "code": the STAS code's network (STASNetwork); "skip": ours before (STASSkipNetwork),
     # the form of a state saved without this key. Decision "stas-network".
     form: str = "code"
@@ -118,6 +127,9 @@ class STASConfig:
                              f"got {self.coalitions!r}")
         if self.form not in FORMS:
             raise ValueError(f"STASConfig.form must be one of {FORMS}, got {self.form!r}")
+        if self.dropout_masks not in DROPOUT_MASKS:
+            raise ValueError(f"STASConfig.dropout_masks must be one of {DROPOUT_MASKS}, "
+                             f"got {self.dropout_masks!r}")
         if isinstance(self.dropout, bool) or not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"STASConfig.dropout must be in [0, 1), got {self.dropout!r}")
         self.obs_vectors = check_obs_vectors(self.obs_vectors, self.obs_dim, "STASConfig")
@@ -131,8 +143,9 @@ class STASConfig:
     @classmethod
     def from_saved(cls, values: dict[str, Any]) -> "STASConfig":
         """The config of a saved state, migrated as :meth:`CASTConfig.from_saved`; a state
-        saved before ``form`` existed has the earlier network (``"skip"``)."""
-        values = {"form": "skip", **values}
+        saved before ``form`` existed has the earlier network (``"skip"``), one saved before
+        ``dropout_masks`` torch's masks (``"torch"``: a resumed fit continues its stream)."""
+        values = {"form": "skip", "dropout_masks": "torch", **values}
         return cls.from_dict(without_removed(values, REMOVED, "STASConfig", saved=True))
 
     def to_dict(self) -> dict[str, Any]:
@@ -181,27 +194,14 @@ def all_subset_masks(n_agents: int) -> torch.Tensor:
 
 def _temporal(cfg: STASConfig, d_ff: int, activation: str,
               layer_norm_eps: float) -> nn.TransformerEncoder:
-    """The causal transformer over time. Dropout on the attention weights, the attention
-    output and the feed-forward output (dropout1, dropout2); the STAS code has none inside its
-    feed-forward block (modules.py:178-186), so torch's there (``layer.dropout``) is removed."""
-    layer = nn.TransformerEncoderLayer(cfg.embed_dim, cfg.n_heads, dim_feedforward=d_ff,
-                                       dropout=cfg.dropout, activation=activation,
-                                       layer_norm_eps=layer_norm_eps, batch_first=True)
-    layer.dropout = nn.Identity()
-    return nn.TransformerEncoder(layer, cfg.n_layers, enable_nested_tensor=False)
+    """:func:`build_temporal` at ``cfg``'s sizes and dropout."""
+    return build_temporal(cfg.embed_dim, cfg.n_heads, cfg.n_layers, cfg.dropout, d_ff,
+                          activation, layer_norm_eps)
 
 
-def _run_temporal(temporal: nn.TransformerEncoder, h: torch.Tensor,
-                  m: torch.Tensor) -> torch.Tensor:
-    """``h [B,T,N,E]`` through ``temporal`` separately for every (episode, agent), with a
-    causal mask and a key-padding mask of the episode's real steps ``m [B,T]``."""
-    b, t, n, _ = h.shape
-    seq = h.permute(0, 2, 1, 3).reshape(b * n, t, -1)
-    causal = torch.triu(torch.ones(t, t, dtype=torch.bool, device=h.device),
-                        diagonal=1)  # True = hidden
-    padding = (m <= 0)[:, None, :].expand(b, n, t).reshape(b * n, t)
-    seq = temporal(seq, mask=causal, src_key_padding_mask=padding)
-    return seq.reshape(b, n, t, -1).permute(0, 2, 1, 3)  # [B, T, N, E]
+def _drop(module: nn.Dropout, x: torch.Tensor, masks: str) -> torch.Tensor:
+    """``module(x)``, its masks drawn as ``masks`` (``STASConfig.dropout_masks``) says."""
+    return bit_dropout(x, module.p, module.training) if masks == "bits" else module(x)
 
 
 class STASNetwork(nn.Module):
@@ -228,6 +228,7 @@ class STASNetwork(nn.Module):
         self.time = nn.Embedding(cfg.max_len, e)
         self.agent = nn.Embedding(n, e)
         self.temporal = _temporal(cfg, d_ff=e, activation="gelu", layer_norm_eps=1e-12)
+        self.dropout_masks = cfg.dropout_masks
         self.q_weight = nn.Parameter(torch.stack([nn.Linear(e, e).weight.detach()
                                                   for _ in range(n)]))  # [N, E_out, E_in]
         self.q_bias = nn.Parameter(torch.zeros(n, e))
@@ -247,8 +248,10 @@ class STASNetwork(nn.Module):
         scores = scores[:, :, None].masked_fill(~masks[None, None, :, None], float("-inf"))
         weights = torch.softmax(scores, dim=-1)  # [B, T, K, H, N, N]
         if self.training and self.out_dropout.p > 0:  # each coalition's output dropped apart
-            per = torch.einsum("btkhnm,btmhd->btknhd", self.attn_dropout(weights), v)
-            return self.out_dropout(self.out(per.reshape(b, t, -1, n, e))).mean(dim=2)
+            per = torch.einsum("btkhnm,btmhd->btknhd",
+                               _drop(self.attn_dropout, weights, self.dropout_masks), v)
+            return _drop(self.out_dropout, self.out(per.reshape(b, t, -1, n, e)),
+                         self.dropout_masks).mean(dim=2)
         ctx = torch.einsum("btkhnm,btmhd->btnhd", weights, v) / masks.shape[0]
         return self.out(ctx.reshape(b, t, n, e))  # the same average, linear in the context
 
@@ -259,7 +262,7 @@ class STASNetwork(nn.Module):
         ``r_hat [B,T,N]``."""
         t = x.shape[1]
         h = self.inp(torch.cat([x, a], dim=-1)) + self.time.weight[:t][None, :, None, :]
-        h = _run_temporal(self.temporal, h, m)
+        h = run_temporal(self.temporal, h, m, self.dropout_masks)
         out = [self.head(self.shapley(h + self.agent.weight[order][None, None], masks))
                for order in orders]
         return torch.stack(out).mean(dim=0).squeeze(-1)
@@ -278,6 +281,7 @@ class STASSkipNetwork(nn.Module):
         self.time = nn.Embedding(cfg.max_len, e)
         self.agent = nn.Embedding(cfg.n_agents, e)
         self.temporal = _temporal(cfg, d_ff=2 * e, activation="relu", layer_norm_eps=1e-5)
+        self.dropout_masks = cfg.dropout_masks
         self.q, self.k, self.v = nn.Linear(e, e), nn.Linear(e, e), nn.Linear(e, e)
         self.attn_dropout, self.out_dropout = nn.Dropout(cfg.dropout), nn.Dropout(cfg.dropout)
         self.head = nn.Linear(3 * e, 1)
@@ -287,15 +291,16 @@ class STASSkipNetwork(nn.Module):
         """As :meth:`STASNetwork.forward`; ``orders`` is not read (no agent-order embedding)."""
         t = x.shape[1]
         h0 = self.inp(torch.cat([x, a], dim=-1))
-        h = _run_temporal(self.temporal, h0 + self.time.weight[:t][None, :, None, :]
-                          + self.agent.weight[None, None, :, :], m)
+        h = run_temporal(self.temporal, h0 + self.time.weight[:t][None, :, None, :]
+                         + self.agent.weight[None, None, :, :], m, self.dropout_masks)
         q, k, v = self.q(h), self.k(h), self.v(h)
         scores = torch.einsum("btne,btme->btnm", q, k) / math.sqrt(h.shape[-1])
         scores = scores[:, :, None].masked_fill(~masks[None, None], float("-inf"))  # [B,T,K,N,N]
         weights = torch.softmax(scores, dim=-1)
         if self.training and self.out_dropout.p > 0:  # each coalition's output dropped apart
-            per = torch.einsum("btknm,btme->btkne", self.attn_dropout(weights), v)
-            z = self.out_dropout(per).mean(dim=2)
+            per = torch.einsum("btknm,btme->btkne",
+                               _drop(self.attn_dropout, weights, self.dropout_masks), v)
+            z = _drop(self.out_dropout, per, self.dropout_masks).mean(dim=2)
         else:  # the same average without the [B, T, K, N, E] intermediate
             z = torch.einsum("btknm,btme->btne", weights, v) / masks.shape[0]
         return self.head(torch.cat([z, h, h0], dim=-1)).squeeze(-1)
@@ -439,6 +444,10 @@ class STASModel(DecomposerBase):
         self._load_base_state(state, ("obs_dim", "n_actions", "n_agents", "embed_dim",
                                       "n_layers", "n_heads", "max_len", "obs_vectors", "form"))
         self.net.load_state_dict(state["net"])
+        # a resumed fit draws its masks as the saved one did (decision "stas-dropout-masks")
+        masks = type(self.config).from_saved(state["config"]).dropout_masks
+        self.config = dataclasses.replace(self.config, dropout_masks=masks)
+        self.net.dropout_masks = masks
         self.opt.load_state_dict(state["opt"])
         self.updates = state["updates"]
         self.agent_shift = np.array(state["agent_shift"])
