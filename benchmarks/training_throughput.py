@@ -15,6 +15,8 @@ Rows, per N (nonlinear episodic Predator-Prey), all in this one process, one aft
   iterations in the fit worker, one torch thread); ``cast, fit 2 threads``: the same fits on two threads
   (they then share the trainer's core). ``--cast JSON`` overrides their redistribution
   settings;
+* ``stas``, ``stas, torch masks`` (only when named): STAS at its defaults, and with torch's
+  dropout masks (``dropout_masks: torch``, decision "stas-dropout-masks");
 * ``cast, checkpoints wait``: the cast row with a checkpoint's old way of handling a running
   background fit (wait for it and save the fitted model) instead of saving what the fit
   started from (decision "fit-replay"); it differs from ``cast`` only with
@@ -38,7 +40,7 @@ every phase of the fit window).
 
     python benchmarks/training_throughput.py [--n 3 6 15] [--iterations K] [--warmup K]
         [--repeats 2] [--rows "mpe2 raw" anchor "gt stock" gt cast "cast, fit 2 threads"
-        "cast, checkpoints wait"] [--cast JSON] [--checkpoint-every K]
+        "cast, checkpoints wait" stas "stas, torch masks"] [--cast JSON] [--checkpoint-every K]
 """
 
 from __future__ import annotations
@@ -150,6 +152,12 @@ ROWS = {
         n, "nonlinear", "cast", ppo=NO_EVAL, redistribution={**red, "async_fit_threads": 2}),
 }
 ROWS["cast, checkpoints wait"] = ROWS["cast"]  # the same config; checkpoints_wait patches it
+DEFAULT_ROWS = tuple(ROWS)
+# STAS at its defaults, and with torch's dropout masks (decision "stas-dropout-masks"); run
+# only when named: their learner waits for every fit of 50 updates of 256 episodes
+ROWS["stas"] = lambda n, red: cast_ppo_config(n, "nonlinear", "stas", ppo=NO_EVAL)
+ROWS["stas, torch masks"] = lambda n, red: cast_ppo_config(
+    n, "nonlinear", "stas", ppo=NO_EVAL, redistribution={"decomposer": {"dropout_masks": "torch"}})
 
 
 @contextlib.contextmanager
@@ -220,7 +228,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=2,
                     help="rounds of every row, in ABBA order (row order reversed every other "
                     "round); figures pool the rounds")
-    ap.add_argument("--rows", nargs="+", default=["mpe2 raw", *ROWS],
+    ap.add_argument("--rows", nargs="+", default=["mpe2 raw", *DEFAULT_ROWS],
                     help="rows to run (names as in the table)")
     ap.add_argument("--checkpoint-every", type=int, default=0,
                     help="save a checkpoint after every K-th timed iteration (0: none)")
