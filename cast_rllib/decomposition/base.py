@@ -171,9 +171,10 @@ class DecomposerBase:
                                  f"({err})") from err
             raise
 
-    def _load_base_state(self, state: dict[str, Any], structural: tuple[str, ...]) -> None:
+    def _load_base_state(self, state: dict[str, Any], structural: tuple[str, ...]) -> Any:
         """``structural``: config fields that must equal the saved ones; the saved config goes
-        through ``from_saved`` (the migration of an earlier version's fields)."""
+        through ``from_saved`` (the migration of an earlier version's fields) and is
+        returned."""
         saved = type(self.config).from_saved(state["config"])
         for key in structural:
             if getattr(saved, key) != getattr(self.config, key):
@@ -186,6 +187,7 @@ class DecomposerBase:
         self.q_stats.load_state_dict(state["q_stats"])
         self.steps_stats.load_state_dict(state["steps_stats"])
         self._set_rng_state({"rng": copy.deepcopy(state["rng"]), "torch_gen": state["torch_gen"]})
+        return saved
 
     def _check(self, batch: TrajectoryBatch) -> None:
         if not isinstance(batch, TrajectoryBatch):

@@ -441,11 +441,12 @@ class STASModel(DecomposerBase):
         return [self.opt]
 
     def _load_state(self, state: dict[str, Any]) -> None:
-        self._load_base_state(state, ("obs_dim", "n_actions", "n_agents", "embed_dim",
-                                      "n_layers", "n_heads", "max_len", "obs_vectors", "form"))
+        saved = self._load_base_state(state, ("obs_dim", "n_actions", "n_agents", "embed_dim",
+                                               "n_layers", "n_heads", "max_len", "obs_vectors",
+                                               "form"))
         self.net.load_state_dict(state["net"])
         # a resumed fit draws its masks as the saved one did (decision "stas-dropout-masks")
-        masks = type(self.config).from_saved(state["config"]).dropout_masks
+        masks = saved.dropout_masks
         self.config = dataclasses.replace(self.config, dropout_masks=masks)
         self.net.dropout_masks = masks
         self.opt.load_state_dict(state["opt"])
