@@ -4,12 +4,12 @@
 # 500 iterations = 1M env steps per trial (the paper runs 2M: figure3_2m.yaml), greedy
 # evaluation on 30 episodes every 10 iterations, every method at its own defaults. The learned
 # rewards' other sign runs on seed 0 (paper Sec. 2.4: run both signs, keep the better; the
-# report shows the choice). One trial at a time, so that wall times per trial compare: ~27 h
-# of wall clock here, STAS's trials ~17 h of it (~2.2 h each: its learner waits for each of
-# its fits of 50 updates of 256 episodes, decision "stas-network"; measured with torch's
-# dropout masks, whose updates the default bit masks run 1.56x faster, decision
-# "stas-dropout-masks") and QMIX's ~5 h (~50 min each, alone on the machine; research log:
-# where the baselines' time goes).
+# report shows the choice). One trial at a time, so that wall times per trial compare: ~20 h
+# of wall clock here, STAS's trials ~9 h of it (~70 min each: its learner waits for each of
+# its fits of 50 updates of 256 episodes, decision "stas-network"; with the default bit
+# dropout masks a trial took 4173 s, with torch's 7741 s, decision "stas-dropout-masks") and
+# QMIX's ~5.5 h (~55 min each, alone on the machine; research log: where the baselines' time
+# goes).
 #   cast-rllib sweep tune_configs/figure3.yaml    (resume: the same command with --resume)
 name: figure3
 grid:
