@@ -26,11 +26,9 @@ torch, numpy and Python generators; the algorithm's state carries the remote run
 
 from __future__ import annotations
 
-import random
 from collections import Counter
 from typing import Any
 
-import numpy as np
 import torch
 
 from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
@@ -38,6 +36,8 @@ from ray.rllib.utils.metrics import (NUM_AGENT_STEPS_SAMPLED, NUM_AGENT_STEPS_SA
                                      NUM_ENV_STEPS_SAMPLED, NUM_ENV_STEPS_SAMPLED_LIFETIME,
                                      NUM_EPISODES, NUM_EPISODES_LIFETIME, NUM_MODULE_STEPS_SAMPLED,
                                      NUM_MODULE_STEPS_SAMPLED_LIFETIME)
+
+from cast_rllib.process_rng import process_rng_state, set_process_rng_state
 
 
 TORCH_THREADS_KEY = "torch_threads"  # learner_config_dict key; None: torch's default
@@ -106,8 +106,7 @@ class CountingMultiAgentEnvRunner(MultiAgentEnvRunner):
         subs = self._sub_envs()
         process = None
         if self._owns_process():
-            process = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(),
-                       "python": random.getstate()}
+            process = process_rng_state()
         return {"in_evaluation": bool(self.config.in_evaluation), "env_seeded": self.env_seeded,
                 "envs": None if subs is None else [e.rng_state() for e in subs],
                 "process": process}
@@ -121,9 +120,7 @@ class CountingMultiAgentEnvRunner(MultiAgentEnvRunner):
                 env.set_rng_state(saved)
             self.env_seeded = bool(state["env_seeded"])
         if state["process"] is not None and self._owns_process():
-            torch.set_rng_state(state["process"]["torch"])
-            np.random.set_state(state["process"]["numpy"])
-            random.setstate(state["process"]["python"])
+            set_process_rng_state(state["process"])
 
     # ------------------------------------------------------------------ counters
     def _increase_sampled_metrics(self, num_steps, next_obs, episode):

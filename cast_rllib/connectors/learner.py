@@ -11,8 +11,9 @@ see raw episodes (decision "connector-placement"), so this subclass
   batch, ``learner_config_dict["bulk_train_batch"] = False`` keeps the stock pieces);
 * adds the connector's state (decomposer weights, optimisers, normaliser statistics, counters
   and, optionally, the trajectory buffer) to ``get_state``/``set_state``, hence to every
-  algorithm checkpoint, and PPO's adaptive KL coefficients, which RLlib's state leaves out
-  (so that a restored run continues exactly; decision "exact-resume").
+  algorithm checkpoint, PPO's adaptive KL coefficients, which RLlib's state leaves out, and,
+  as a remote Learner (``num_learners=1``), its process's generators (so that a restored run
+  continues exactly; decision "exact-resume").
 
 Options come from ``config.learner_config_dict["reward_redistribution"]``.
 """
@@ -28,6 +29,7 @@ from ray.rllib.connectors.learner import (AddOneTsToEpisodesAndTruncate,
 from cast_rllib.connectors.reward_redistribution import RewardRedistribution
 from cast_rllib.connectors.train_batch import (REPLACED, CompleteEpisodesToTrainBatch,
                                                GeneralAdvantageEstimationFromLengths)
+from cast_rllib.process_rng import add_learner_rng, load_learner_rng
 
 STATE_KEY = "reward_redistribution"
 BULK_KEY = "bulk_train_batch"
@@ -67,6 +69,7 @@ class CASTPPOTorchLearner(PPOTorchLearner):
         if self._check_component(KL_STATE_KEY, components, not_components):
             state[KL_STATE_KEY] = {mid: float(coeff) for mid, coeff
                                    in self.curr_kl_coeffs_per_module.items()}
+        add_learner_rng(self, state, components, not_components)
         return state
 
     def set_state(self, state: dict[str, Any]) -> None:
@@ -75,6 +78,7 @@ class CASTPPOTorchLearner(PPOTorchLearner):
             self.reward_redistribution.set_state(state[STATE_KEY])
         for mid, coeff in (state.get(KL_STATE_KEY) or {}).items():
             self.curr_kl_coeffs_per_module[mid].data.fill_(coeff)
+        load_learner_rng(self, state)
 
 
 def _install_bulk_train_batch(pipeline) -> bool:

@@ -42,6 +42,7 @@ from cast_rllib.algorithms.team.batch import TEAM_COLUMNS, EpisodeReplay, TeamBa
     team_batch_from_episodes
 from cast_rllib.algorithms.set_state import ExactSetStateMixin
 from cast_rllib.configuration import check_keys
+from cast_rllib.process_rng import add_learner_rng, load_learner_rng
 
 REPLAY_STATE_KEY = "team_replay"
 
@@ -247,12 +248,14 @@ class TeamTorchLearner(TorchLearner):
         state = super().get_state(components, not_components=not_components, **kwargs)
         state["episodes_at_target_update"] = self._episodes_at_target_update
         state["updates"] = self._updates
+        add_learner_rng(self, state, components, not_components)
         return state
 
     def set_state(self, state: dict[str, Any]) -> None:
         super().set_state(state)
         self._episodes_at_target_update = int(state.get("episodes_at_target_update", 0))
         self._updates = int(state.get("updates", 0))
+        load_learner_rng(self, state)
 
     def postprocess_gradients_for_module(self, *, module_id, config=None, module_gradients_dict):
         """Scale each optimiser's gradients to a global norm of at most ``grad_clip`` (the
