@@ -25,22 +25,39 @@ SLOW_TESTS = {
     "test_same_seed_same_outputs_and_different_seed_differs",
     "test_inv_restarts_keep_the_lowest_heldout_elbo_in_the_first_fit_only",
     "test_mask_lr_steps_phi_cau_alone_at_its_own_rate",
-    "test_a_run_with_a_remote_env_runner_restores_exactly",  # test_resume: a Ray in a child
 }
-# A test whose own code builds an algorithm or starts Ray is slow wherever it is.
+# A test whose code, or that of a helper of its module that it calls (or a script of its module
+# that it runs), builds an algorithm or starts Ray is slow wherever it is.
 SLOW_CALLS = ("build_algo(", "ensure_ray(", "run_sweep(", "ray.init(")
 
 
-def _is_slow(item: pytest.Item) -> bool:
-    module = item.module.__name__.rpartition(".")[2] if getattr(item, "module", None) else ""
-    function = getattr(item, "function", None)
-    if module in SLOW_MODULES or (function is not None and function.__name__ in SLOW_TESTS):
-        return True
+def _calls_slow(function, module, seen: set) -> bool:
+    """Whether ``function``'s source, that of a function of ``module`` it names (followed
+    down) or a string of ``module`` it names (a script run in a child) holds one of
+    :data:`SLOW_CALLS`."""
+    if function in seen:
+        return False
+    seen.add(function)
     try:
-        source = inspect.getsource(function) if function is not None else ""
+        source = inspect.getsource(function)
     except (OSError, TypeError):
         return False
-    return any(call in source for call in SLOW_CALLS)
+    if any(call in source for call in SLOW_CALLS):
+        return True
+    helpers = [getattr(module, name, None) for name in function.__code__.co_names]
+    if any(isinstance(h, str) and any(call in h for call in SLOW_CALLS) for h in helpers):
+        return True
+    return any(inspect.isfunction(h) and h.__module__ == module.__name__
+               and _calls_slow(h, module, seen) for h in helpers)
+
+
+def _is_slow(item: pytest.Item) -> bool:
+    module = getattr(item, "module", None)
+    name = module.__name__.rpartition(".")[2] if module is not None else ""
+    function = getattr(item, "function", None)
+    if name in SLOW_MODULES or (function is not None and function.__name__ in SLOW_TESTS):
+        return True
+    return function is not None and module is not None and _calls_slow(function, module, set())
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
