@@ -782,3 +782,28 @@ def test_the_buffer_gives_its_earlier_state_until_it_evicts() -> None:
     restored = TrajectoryBuffer(1)
     restored.load_state_dict(buffer.state_dict())
     assert restored.evicted == 3
+
+
+@pytest.mark.parametrize("method", ["gt", "qmix"])
+@pytest.mark.parametrize("threads", [2, None])
+def test_a_remote_learner_runs_the_harness_torch_threads(method, threads) -> None:
+    """``num_learners=1``: the Learner's own process sets ``torch_threads`` (PPO's and the team
+    baselines' Learner); None leaves Ray's default for an actor, its one assigned CPU
+    (decision "torch-threads")."""
+    import torch
+
+    harness = {"torch_threads": threads}
+    if method == "qmix":
+        from cast_rllib.algorithms.team import team_config
+
+        config = team_config("qmix", 3, "nonlinear", seed=0, num_learners=1,
+                             harness={"num_envs_per_env_runner": 2, **harness})
+    else:
+        config = tiny_config(method, ppo=harness, num_learners=1)
+    algo = config.build_algo()
+    try:
+        seen = [result.get() for result in algo.learner_group.foreach_learner(
+            lambda learner: torch.get_num_threads())]
+    finally:
+        algo.stop()
+    assert seen == [threads or 1]

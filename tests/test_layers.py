@@ -16,7 +16,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "cast_rllib"
 # part of the package -> its layer; a part imports only parts of a lower layer
 LAYERS = {
     "cast_rllib": 0, "configuration": 0, "ray_reaper": 0,  # the package root, shared checks
-    "process_rng": 0,  # a process's generators (torch, numpy, Python)
+    "process_rng": 0, "process_threads": 0,  # a process's generators; its torch threads
     "ray_session": 1, "decomposition": 1,  # pure torch: neither Ray nor the env
     "envs": 2, "connectors": 2, "tracking": 2,
     "algorithms": 3,

@@ -6,7 +6,7 @@ N=3 with 80 vectorised envs. This subclass counts them in plain integers and log
 sums once per ``sample()`` call, so every metric keeps its value and meaning. It also sets the
 torch intra-op threads of its process from ``learner_config_dict["torch_threads"]`` (the
 harness's ``torch_threads``; with ``num_env_runners=0`` and ``num_learners=0`` this is the
-process that samples and learns).
+process that samples and learns; ``cast_rllib.process_threads``).
 
 It seeds its envs once: RLlib 2.61 passes the runner's seed to every reset that it counts as
 an initial one, and complete-episode sampling counts the first reset of every ``sample()``
@@ -29,8 +29,6 @@ from __future__ import annotations
 from collections import Counter
 from typing import Any
 
-import torch
-
 from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
 from ray.rllib.utils.metrics import (NUM_AGENT_STEPS_SAMPLED, NUM_AGENT_STEPS_SAMPLED_LIFETIME,
                                      NUM_ENV_STEPS_SAMPLED, NUM_ENV_STEPS_SAMPLED_LIFETIME,
@@ -38,9 +36,9 @@ from ray.rllib.utils.metrics import (NUM_AGENT_STEPS_SAMPLED, NUM_AGENT_STEPS_SA
                                      NUM_MODULE_STEPS_SAMPLED_LIFETIME)
 
 from cast_rllib.process_rng import process_rng_state, set_process_rng_state
+from cast_rllib.process_threads import apply_torch_threads
 
 
-TORCH_THREADS_KEY = "torch_threads"  # learner_config_dict key; None: torch's default
 RESEED_KEY = "reseed_every_sample"  # learner_config_dict key; True: RLlib 2.61's seeding
 RNG_STATE_KEY = "cast_rng"  # this runner's key in its get_state()
 
@@ -55,9 +53,7 @@ class CountingMultiAgentEnvRunner(MultiAgentEnvRunner):
         self._pending_modules: Counter = Counter()
         self.env_seeded = False  # has the current env had its seeded first reset?
         super().__init__(*args, **kwargs)
-        threads = (self.config.learner_config_dict or {}).get(TORCH_THREADS_KEY)
-        if threads:
-            torch.set_num_threads(int(threads))
+        apply_torch_threads(self.config.learner_config_dict)
 
     def make_env(self) -> None:
         self.env_seeded = False  # a new env is seeded at its first reset

@@ -11,10 +11,10 @@ from ray.rllib.algorithms.algorithm_config import AlgorithmConfig
 from ray.tune.registry import ENV_CREATOR, _global_registry
 
 from cast_rllib.algorithms.batched_env_runner import BatchedMultiAgentEnvRunner
-from cast_rllib.algorithms.env_runner import (RESEED_KEY, TORCH_THREADS_KEY,
-                                              CountingMultiAgentEnvRunner)
+from cast_rllib.algorithms.env_runner import RESEED_KEY, CountingMultiAgentEnvRunner
 from cast_rllib.algorithms.metrics import CASTMetricsCallback
 from cast_rllib.configuration import check_field_types
+from cast_rllib.process_threads import TORCH_THREADS_KEY
 from cast_rllib.envs import ENV_NAME, register
 
 SHARED_MODULE = "shared"
@@ -34,8 +34,8 @@ class HarnessSettings:
     # episodes as RLlib's runner, which runs instead where the env or setup is not batchable).
     # False: RLlib's MultiAgentEnvRunner path throughout (decision "batched-sampling").
     batched_sampling: bool = True
-    # torch intra-op threads of the process that samples and learns (set by its EnvRunner):
-    # one thread is faster for these small networks and leaves the other core to the
+    # torch intra-op threads of each process that samples or learns (set by its EnvRunner and
+    # its Learner): one thread is faster for these small networks and leaves the other core to the
     # background reward-model fit (decision "torch-threads"). None: torch's default.
     torch_threads: int | None = 1
     # True: RLlib 2.61's seeding, which reseeds every env at each sample() call, so that every

@@ -13,7 +13,9 @@ see raw episodes (decision "connector-placement"), so this subclass
   and, optionally, the trajectory buffer) to ``get_state``/``set_state``, hence to every
   algorithm checkpoint, PPO's adaptive KL coefficients, which RLlib's state leaves out, and,
   as a remote Learner (``num_learners=1``), its process's generators (so that a restored run
-  continues exactly; decision "exact-resume").
+  continues exactly; decision "exact-resume");
+* sets its process's torch threads from ``learner_config_dict["torch_threads"]`` (decision
+  "torch-threads").
 
 Options come from ``config.learner_config_dict["reward_redistribution"]``.
 """
@@ -30,6 +32,7 @@ from cast_rllib.connectors.reward_redistribution import RewardRedistribution
 from cast_rllib.connectors.train_batch import (REPLACED, CompleteEpisodesToTrainBatch,
                                                GeneralAdvantageEstimationFromLengths)
 from cast_rllib.process_rng import add_learner_rng, load_learner_rng
+from cast_rllib.process_threads import apply_torch_threads
 
 STATE_KEY = "reward_redistribution"
 BULK_KEY = "bulk_train_batch"
@@ -41,6 +44,7 @@ class CASTPPOTorchLearner(PPOTorchLearner):
 
     def build(self) -> None:
         super().build()
+        apply_torch_threads(self.config.learner_config_dict)  # decision "torch-threads"
         if self.config.num_learners > 1:
             raise ValueError(
                 f"reward redistribution supports num_learners 0 or 1 (one decomposer fitted on "

@@ -43,6 +43,7 @@ from cast_rllib.algorithms.team.batch import TEAM_COLUMNS, EpisodeReplay, TeamBa
 from cast_rllib.algorithms.set_state import ExactSetStateMixin
 from cast_rllib.configuration import check_keys
 from cast_rllib.process_rng import add_learner_rng, load_learner_rng
+from cast_rllib.process_threads import apply_torch_threads
 
 REPLAY_STATE_KEY = "team_replay"
 
@@ -206,6 +207,7 @@ class TeamTorchLearner(TorchLearner):
 
     def build(self) -> None:
         super().build()
+        apply_torch_threads(self.config.learner_config_dict)  # decision "torch-threads"
         self._episodes_at_target_update = 0
         self._updates = 0  # gradient updates so far (``target_update_updates`` counts them)
 
