@@ -14,8 +14,8 @@ from cast_rllib.algorithms.batched_env_runner import BatchedMultiAgentEnvRunner
 from cast_rllib.algorithms.env_runner import RESEED_KEY, CountingMultiAgentEnvRunner
 from cast_rllib.algorithms.metrics import CASTMetricsCallback
 from cast_rllib.configuration import check_field_types
-from cast_rllib.process_threads import TORCH_THREADS_KEY
 from cast_rllib.envs import ENV_NAME, register
+from cast_rllib.process_threads import TORCH_THREADS_KEY
 
 SHARED_MODULE = "shared"
 
@@ -35,8 +35,9 @@ class HarnessSettings:
     # False: RLlib's MultiAgentEnvRunner path throughout (decision "batched-sampling").
     batched_sampling: bool = True
     # torch intra-op threads of each process that samples or learns (set by its EnvRunner and
-    # its Learner): one thread is faster for these small networks and leaves the other core to the
-    # background reward-model fit (decision "torch-threads"). None: torch's default.
+    # its Learner): one thread is faster for these small networks and leaves the other core
+    # to the background reward-model fit (decision "torch-threads"). None: the process's
+    # default (torch's, or Ray's for an actor: its assigned CPUs).
     torch_threads: int | None = 1
     # True: RLlib 2.61's seeding, which reseeds every env at each sample() call, so that every
     # iteration and every evaluation starts from the same initial states. False: each env is
