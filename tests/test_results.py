@@ -183,17 +183,19 @@ def test_the_comparison_ranks_both_summaries_and_places_each_method_in_the_gap()
     runs = []
     for method, curves in (("episodic", [[10, 20, 30, 40, 50, 60]] * 2),
                            ("gt", [[50, 60, 70, 80, 90, 110], [50, 60, 70, 80, 90, 90]]),
-                           ("cast", [[20, 40, 60, 60, 60, 60], [20, 40, 60, 80, 80, 80]])):
+                           ("cast", [[20, 40, 60, 60, 60, 60], [20, 40, 60, 80, 80, 80]]),
+                           ("qmix", [[0, 0, 0, 0, 0, 30]])):  # one seed: no std
         for seed, values in enumerate(curves):
             run = _run(values, method=method, seed=seed)
             iters = run.history[STEPS][0]
             run.history["time_total_s"] = (iters, iters * (3.0 if method == "cast" else 1.0))
             runs.append(run)
-    rows = {r.method: r for r in comparison(runs, ["cast", "gt", "episodic"])}
+    rows = {r.method: r for r in comparison(runs, ["cast", "gt", "episodic", "qmix"])}
     # final: the last 5 evaluations; mean: all six
     assert rows["episodic"].final == (40.0, 0.0) and rows["gt"].final == (80.0, 2.0)
     assert rows["cast"].final == (62.0, 6.0) and rows["cast"].mean == (55.0, 5.0)
-    assert [rows[m].final_rank for m in ("gt", "cast", "episodic")] == [1, 2, 3]
+    assert [rows[m].final_rank for m in ("gt", "cast", "episodic", "qmix")] == [1, 2, 3, 4]
+    assert rows["qmix"].final[0] == 6.0 and math.isnan(rows["qmix"].final[1])
     assert rows["cast"].final_gap == pytest.approx((62 - 40) / (80 - 40))
     assert rows["cast"].mean_gap == pytest.approx((55 - 35) / (rows["gt"].mean[0] - 35))
     assert rows["gt"].final_gap == 1.0 and rows["episodic"].mean_gap == 0.0
@@ -202,6 +204,7 @@ def test_the_comparison_ranks_both_summaries_and_places_each_method_in_the_gap()
     cells = {c[2]: c for c in table(list(rows.values()))}
     assert cells["cast"][4] == "62.0 ± 6.0" and cells["cast"][6] == "55 %"
     assert cells["cast"][10] == "180" and cells["cast"][11] == "667"
+    assert cells["qmix"][3] == "1" and cells["qmix"][4] == "6.0" and cells["qmix"][5] == "4"
 
 
 def test_the_wall_clock_counts_checkpoints_and_leaves_out_a_restore_s_downtime() -> None:

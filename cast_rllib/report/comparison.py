@@ -38,8 +38,11 @@ class Row:
 
 
 def _stats(values: list[float]) -> tuple[float, float]:
+    """Mean and std over seeds; the std of one seed is undefined (NaN), not 0."""
     values = [v for v in values if math.isfinite(v)]
-    return (float(np.mean(values)), float(np.std(values))) if values else (math.nan, math.nan)
+    if not values:
+        return math.nan, math.nan
+    return float(np.mean(values)), float(np.std(values)) if len(values) > 1 else math.nan
 
 
 def _ranks(scores: dict[str, float]) -> dict[str, int]:
@@ -77,7 +80,9 @@ def comparison(runs: list[RunData], methods: list[str],
 
 
 def _pm(value: tuple[float, float]) -> str:
-    return "—" if not math.isfinite(value[0]) else f"{value[0]:.1f} ± {value[1]:.1f}"
+    if not math.isfinite(value[0]):
+        return "—"
+    return f"{value[0]:.1f} ± {value[1]:.1f}" if math.isfinite(value[1]) else f"{value[0]:.1f}"
 
 
 def _pct(value: float) -> str:
