@@ -89,11 +89,16 @@ def _sweep(args: argparse.Namespace) -> int:
         print(f"--skip-done: {total - left} of {total} trials finished in "
               f"{' '.join(args.skip_done)}", file=sys.stderr)
         if not left:
-            print(json.dumps({"experiment": sweep.name, "trials": 0, "errors": []}))
+            print(json.dumps({"experiment": sweep.name, "trials": 0, "errors": [], "unfinished": []}))
             return 0
     summary = run_sweep(sweep, storage_path=args.storage, mlflow_uri=args.mlflow_uri,
                         address=args.address, resume=args.resume)
     print(json.dumps(summary))
+    if summary["unfinished"]:
+        print(f"cast-rllib: sweep interrupted: {len(summary['unfinished'])} of "
+              f"{summary['trials']} trials unfinished; finish them with --resume "
+              f"(storage {summary['storage']})", file=sys.stderr)
+        return 130
     return 1 if summary["errors"] else 0
 
 

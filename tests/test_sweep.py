@@ -143,30 +143,63 @@ def _sweep_cmd(workdir: Path, *extra: str) -> list[str]:
             *extra]
 
 
-def test_sweep_survives_sigkill_and_resumes_without_duplicates(tmp_path) -> None:
-    """SIGKILL the sweep once its first trial has checkpointed, then ``--resume`` it.
+def _start_and_signal_at_first_checkpoint(tmp_path: Path, signum: int,
+                                          group: bool) -> subprocess.Popen:
+    """Start the ``resume`` sweep; send ``signum`` once its first trial has checkpointed.
 
     Any ``checkpoint_*`` counts: ``checkpoint_000000`` alone lives under a second before
     ``num_to_keep=2`` prunes it, so a 1 s poll could miss it. The first checkpoint comes
     ~20 s before the sweep's end (three more trials start after it), the poll takes 0.2 s.
+    ``group`` signals the sweep's whole process group, else the CLI's process alone.
     """
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    log = tmp_path / "first_run.log"
-    with log.open("w") as out:
+    with (tmp_path / "first_run.out").open("w") as out, \
+            (tmp_path / "first_run.log").open("w") as err:
         proc = subprocess.Popen(_sweep_cmd(tmp_path), cwd=tmp_path, env=env,
-                                start_new_session=True, stdout=out, stderr=subprocess.STDOUT)
+                                start_new_session=True, stdout=out, stderr=err)
     try:
         deadline = time.time() + 300
         while not list((tmp_path / "cast_runs" / "resume").glob("*/checkpoint_*")):
             assert proc.poll() is None, ("the sweep ended before its first checkpoint:\n"
-                                         + log.read_text()[-3000:])
+                                         + (tmp_path / "first_run.log").read_text()[-3000:])
             assert time.time() < deadline, "no checkpoint within 300 s"
             time.sleep(0.2)
-        assert proc.poll() is None, "the sweep ended before it could be killed"
+        assert proc.poll() is None, "the sweep ended before it could be signalled"
+        (os.killpg if group else os.kill)(proc.pid, signum)
+    except BaseException:
+        os.killpg(proc.pid, signal.SIGKILL)
+        raise
+    return proc
+
+
+def test_an_interrupted_sweep_says_so_and_exits_130(tmp_path) -> None:
+    """SIGINT (Ctrl-C) after the first checkpoint: Tune saves its state and returns; the CLI
+    names the unfinished trials, exits 130 and marks the parent run KILLED."""
+    proc = _start_and_signal_at_first_checkpoint(tmp_path, signal.SIGINT, group=False)
+    try:
+        proc.wait(timeout=300)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
+    stdout, log = ((tmp_path / name).read_text() for name in ("first_run.out", "first_run.log"))
+    assert proc.returncode == 130, stdout[-3000:] + log[-3000:]
+    summary = json.loads(stdout.strip().splitlines()[-1])
+    assert summary["errors"] == [] and 1 <= len(summary["unfinished"]) <= summary["trials"] == 4
+    assert "sweep interrupted" in log and "--resume" in log
+    client, runs = _runs(tmp_path, "resume")
+    assert _parent(client, "resume").info.status == "KILLED"
+    finished = [r for r in runs if r.info.status == "FINISHED"]  # the report reads these only
+    assert len(finished) <= 4 - len(summary["unfinished"])
+    from ray import tune
+    assert tune.Tuner.can_restore(str(tmp_path / "cast_runs" / "resume"))
+
+
+def test_sweep_survives_sigkill_and_resumes_without_duplicates(tmp_path) -> None:
+    """SIGKILL the sweep's process group once its first trial has checkpointed, then
+    ``--resume`` it."""
+    proc = _start_and_signal_at_first_checkpoint(tmp_path, signal.SIGKILL, group=True)
+    proc.wait()
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
     done = subprocess.run(_sweep_cmd(tmp_path, "--resume"), cwd=tmp_path, env=env,
                           capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
@@ -182,6 +215,23 @@ def test_sweep_survives_sigkill_and_resumes_without_duplicates(tmp_path) -> None
         assert run.data.tags["mlflow.parentRunId"] == parent.info.run_id
         steps = {m.step for m in client.get_metric_history(run.info.run_id, "training_iteration")}
         assert steps == {1, 2, 3}
+
+
+def test_summary_names_trials_that_stopped_short() -> None:
+    """A trial below the sweep's iterations without an error is unfinished; an errored one is
+    an error, not unfinished; one that never reported counts as unfinished."""
+    from types import SimpleNamespace as Result
+
+    from cast_rllib.tune.runner import summarize_results
+
+    results = [Result(metrics={"training_iteration": 5, "node_id": "a"}, error=None, path="/x/t0"),
+               Result(metrics={"training_iteration": 3, "node_id": "a"}, error=None, path="/x/t1"),
+               Result(metrics={"training_iteration": 2}, error=RuntimeError("boom"), path="/x/t2"),
+               Result(metrics={}, error=None, path="/x/t3")]
+    summary = summarize_results(results, iterations=5)
+    assert summary == {"trials": 4, "errors": ["boom"], "unfinished": ["t1", "t3"],
+                       "node_ids": ["a"]}
+    assert summarize_results(results[:1], iterations=5)["unfinished"] == []
 
 
 def _write(tmp_path: Path, text: str) -> Path:

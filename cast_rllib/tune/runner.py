@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterable
 
 from cast_rllib.ray_session import ensure_ray
 from cast_rllib.tracking import MLflowTrialLogger, TrackingStore, open_sweep_parent
@@ -84,12 +84,27 @@ def run_sweep(sweep: SweepConfig, *, storage_path: str | Path = "cast_runs",
         client.set_terminated(parent, "KILLED" if isinstance(err, KeyboardInterrupt)
                               else "FAILED")
         raise
+    summary = summarize_results(results, sweep.iterations)
+    if summary["unfinished"]:  # Tune catches SIGINT and returns: the sweep was interrupted
+        client.set_terminated(parent, "KILLED")
+    return {"experiment": sweep.name, **summary, "mlflow_uri": store.uri,
+            "storage": str(experiment_dir), "parent_run_id": parent}
+
+
+def summarize_results(results: Iterable[Any], iterations: int) -> dict[str, Any]:
+    """The trials' count, errors, nodes and the trials that stopped short of ``iterations``.
+
+    ``Tuner.fit()`` returns, not raises, when SIGINT interrupts it (its state saved for
+    ``--resume``): a trial without an error that has not reached ``iterations`` is unfinished.
+    """
+    results = list(results)
     errors = [str(r.error) for r in results if r.error]
+    unfinished = [Path(r.path).name if r.path else "?" for r in results if not r.error
+                  and int((r.metrics or {}).get("training_iteration", 0)) < iterations]
     nodes = sorted({str(r.metrics.get("node_id")) for r in results
                     if r.metrics and r.metrics.get("node_id")})
-    return {"experiment": sweep.name, "trials": len(results), "errors": errors,
-            "mlflow_uri": store.uri, "storage": str(experiment_dir), "node_ids": nodes,
-            "parent_run_id": parent}
+    return {"trials": len(results), "errors": errors, "unfinished": unfinished,
+            "node_ids": nodes}
 
 
 def _open_parent(store: TrackingStore, sweep: SweepConfig):
