@@ -207,6 +207,15 @@ def test_the_comparison_ranks_both_summaries_and_places_each_method_in_the_gap()
     assert cells["qmix"][3] == "1" and cells["qmix"][4] == "6.0" and cells["qmix"][5] == "4"
 
 
+def test_a_one_seed_cell_has_no_std() -> None:
+    """Every table of the report writes one seed's value alone: its std is undefined."""
+    from cast_rllib.report.summaries import mean_std_text, seed_stats
+
+    assert mean_std_text(seed_stats([1.0, 3.0, math.nan])) == "2.0 ± 1.0"
+    assert mean_std_text(seed_stats([0.634]), digits=2) == "0.63"
+    assert mean_std_text(seed_stats([math.nan])) == "—"
+
+
 def test_the_wall_clock_counts_checkpoints_and_leaves_out_a_restore_s_downtime() -> None:
     """Iterations of 2 s by Tune's clock; a checkpoint after iteration 2 that waits 30 s (a
     pending fit); the machine goes down after iteration 4 and the trial resumes from

@@ -20,8 +20,6 @@ import csv
 import math
 from pathlib import Path
 
-import numpy as np
-
 from cast_rllib.report.comparison import HEADER, comparison, table
 from cast_rllib.report.data import (CATCH_SHARE, CATCHES, RETURN, SPEARMAN, STEPS, TIME, WALL,
                                     load_runs, select_runs)
@@ -29,7 +27,7 @@ from cast_rllib.report.figures import (ABLATION_METHODS, N_VALUES, VARIANTS, cau
                                        curves_figure, final_metric_table)
 from cast_rllib.report.html import DEFAULT_UI_BASE, write_index
 from cast_rllib.report.summaries import (LIVE_STEPS, at_horizon, choose_signs, final_return,
-                                        too_short_note)
+                                        mean_std_text, seed_stats, too_short_note)
 from cast_rllib.tracking.parent import REPORT_DIR, find_sweep_parent, report_run
 
 REPORT_KEYS = (RETURN, SPEARMAN, CATCH_SHARE, CATCHES, STEPS, TIME, WALL)  # histories read
@@ -159,8 +157,7 @@ def _summary(experiment, selection, runs, methods, signs, note: str) -> str:
                 vals = [final_return(r) for r in runs
                         if r.method == method and r.variant == v and r.n_predators == n]
                 vals = [x for x in vals if math.isfinite(x)]
-                row.append(f"{np.mean(vals):.1f} ± {np.std(vals):.1f} ({len(vals)})"
-                           if vals else "—")
+                row.append(f"{mean_std_text(seed_stats(vals))} ({len(vals)})" if vals else "—")
         rows.append(row)
     sign_rows = [[m, str(n), v, str(s), str(sign)]
                  for (m, n, v, s), sign in sorted(signs.items(), key=lambda kv: str(kv[0]))]

@@ -11,8 +11,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
-
 from cast_rllib.report import summaries as S
 from cast_rllib.report.data import TIME, WALL, RunData
 
@@ -37,14 +35,6 @@ class Row:
     steps_per_second: float
 
 
-def _stats(values: list[float]) -> tuple[float, float]:
-    """Mean and std over seeds; the std of one seed is undefined (NaN), not 0."""
-    values = [v for v in values if math.isfinite(v)]
-    if not values:
-        return math.nan, math.nan
-    return float(np.mean(values)), float(np.std(values)) if len(values) > 1 else math.nan
-
-
 def _ranks(scores: dict[str, float]) -> dict[str, int]:
     """1 = the highest; methods without a score rank last."""
     order = sorted(scores, key=lambda m: -scores[m] if math.isfinite(scores[m]) else math.inf)
@@ -60,8 +50,10 @@ def comparison(runs: list[RunData], methods: list[str],
         task = {m: [r for r in runs if (r.n_predators, r.variant, r.method) == (n, variant, m)
                     and (horizon is None or S.reached(r, horizon))] for m in methods}
         task = {m: sel for m, sel in task.items() if sel}
-        final = {m: _stats([S.final_return(r, horizon) for r in sel]) for m, sel in task.items()}
-        mean = {m: _stats([S.mean_return(r, horizon) for r in sel]) for m, sel in task.items()}
+        final = {m: S.seed_stats([S.final_return(r, horizon) for r in sel])
+                 for m, sel in task.items()}
+        mean = {m: S.seed_stats([S.mean_return(r, horizon) for r in sel])
+                for m, sel in task.items()}
         ranks_f = _ranks({m: v[0] for m, v in final.items()})
         ranks_m = _ranks({m: v[0] for m, v in mean.items()})
 
@@ -75,14 +67,9 @@ def comparison(runs: list[RunData], methods: list[str],
                                                                       horizon) for r in sel]
             rates = [s / w for s, w in zip(steps, walls) if w > 0]
             rows.append(Row(n, variant, m, len(sel), final[m], mean[m], ranks_f[m], ranks_m[m],
-                            gap(final, m), gap(mean, m), _stats(walls)[0], _stats(rates)[0]))
+                            gap(final, m), gap(mean, m), S.seed_stats(walls)[0],
+                            S.seed_stats(rates)[0]))
     return rows
-
-
-def _pm(value: tuple[float, float]) -> str:
-    if not math.isfinite(value[0]):
-        return "—"
-    return f"{value[0]:.1f} ± {value[1]:.1f}" if math.isfinite(value[1]) else f"{value[0]:.1f}"
 
 
 def _pct(value: float) -> str:
@@ -95,8 +82,8 @@ HEADER = ["N", "variant", "method", "seeds", "final return", "rank", "gap closed
 
 def table(rows: list[Row]) -> list[list[str]]:
     """The rows as text cells, in :data:`HEADER`'s columns."""
-    return [[str(r.n_predators), r.variant, r.method, str(r.seeds), _pm(r.final),
-             str(r.final_rank), _pct(r.final_gap), _pm(r.mean), str(r.mean_rank),
+    return [[str(r.n_predators), r.variant, r.method, str(r.seeds), S.mean_std_text(r.final),
+             str(r.final_rank), _pct(r.final_gap), S.mean_std_text(r.mean), str(r.mean_rank),
              _pct(r.mean_gap),
              "—" if not math.isfinite(r.wall_seconds) else f"{r.wall_seconds:.0f}",
              "—" if not math.isfinite(r.steps_per_second) else f"{r.steps_per_second:.0f}"]

@@ -13,7 +13,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from cast_rllib.report.data import RETURN, SPEARMAN, RunData  # noqa: E402
-from cast_rllib.report.summaries import env_steps_of, recent_mean  # noqa: E402
+from cast_rllib.report.summaries import (  # noqa: E402
+    env_steps_of, mean_std_text, recent_mean, seed_stats)
 
 VARIANTS = ("linear", "nonlinear")
 VARIANT_LABEL = {"linear": "classic", "nonlinear": "nonlinear"}
@@ -106,9 +107,8 @@ def final_metric_table(runs: list[RunData], methods: list[str], key: str = SPEAR
         for col, (v, n) in enumerate((v, n) for v in VARIANTS for n in N_VALUES):
             vals = [recent_mean(r, key) for r in runs
                     if r.method == method and r.variant == v and r.n_predators == n]
-            vals = [x for x in vals if math.isfinite(x)]
-            if vals:
-                cells[(method, col)] = (float(np.mean(vals)), float(np.std(vals)))
+            if any(math.isfinite(x) for x in vals):
+                cells[(method, col)] = seed_stats(vals)
             row.append(cells.get((method, col)))
         rows_raw.append(row)
     best = {}
@@ -123,7 +123,7 @@ def final_metric_table(runs: list[RunData], methods: list[str], key: str = SPEAR
             if cell is None:
                 out.append("—")
             else:
-                text = f"{cell[0]:.2f} ± {cell[1]:.2f}"
+                text = mean_std_text(cell, digits=2)
                 out.append(f"**{text}**" if best.get(col) == method else text)
         rows.append(out)
     return header, rows

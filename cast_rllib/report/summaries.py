@@ -125,6 +125,23 @@ def late_fall(windows: np.ndarray) -> float:
     return float(np.nanmax(windows[:-1]) - windows[-1])
 
 
+def seed_stats(values: list[float]) -> tuple[float, float]:
+    """Mean and std over seeds of the finite ``values``; the std of one seed is undefined
+    (NaN, written without "± 0.0" by :func:`mean_std_text`); ``(NaN, NaN)`` for none."""
+    values = [v for v in values if math.isfinite(v)]
+    if not values:
+        return math.nan, math.nan
+    return float(np.mean(values)), float(np.std(values)) if len(values) > 1 else math.nan
+
+
+def mean_std_text(stats: tuple[float, float], digits: int = 1) -> str:
+    """``"mean ± std"``; the mean alone for one seed, "—" without a value."""
+    mean, std = stats
+    if not math.isfinite(mean):
+        return "—"
+    return f"{mean:.{digits}f} ± {std:.{digits}f}" if math.isfinite(std) else f"{mean:.{digits}f}"
+
+
 def gap_closed(value: float, episodic: float, gt: float) -> float:
     """``(value - episodic) / (gt - episodic)``: 0 at the episodic baseline, 1 at the ground
     truth (NaN where gt does not lie above episodic)."""
