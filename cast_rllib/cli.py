@@ -89,7 +89,8 @@ def _sweep(args: argparse.Namespace) -> int:
         print(f"--skip-done: {total - left} of {total} trials finished in "
               f"{' '.join(args.skip_done)}", file=sys.stderr)
         if not left:
-            print(json.dumps({"experiment": sweep.name, "trials": 0, "errors": [], "unfinished": []}))
+            print(json.dumps({"experiment": sweep.name, "trials": 0, "errors": [],
+                              "unfinished": []}))
             return 0
     summary = run_sweep(sweep, storage_path=args.storage, mlflow_uri=args.mlflow_uri,
                         address=args.address, resume=args.resume)
