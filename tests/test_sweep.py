@@ -137,6 +137,10 @@ def test_report_errors_name_the_problem(tmp_path) -> None:
         build_report("smoke", tmp_path / "r", tracking_uri=f"file://{tmp_path}/mlruns")
 
 
+def _sweep_env() -> dict[str, str]:
+    return {**os.environ, "PYTHONPATH": str(ROOT)}
+
+
 def _sweep_cmd(workdir: Path, *extra: str) -> list[str]:
     override = json.dumps({**TINY, "name": "resume", "iterations": 3})
     return [sys.executable, "-m", "cast_rllib.cli", "sweep", str(SMOKE), "--override", override,
@@ -152,10 +156,9 @@ def _start_and_signal_at_first_checkpoint(tmp_path: Path, signum: int,
     ~20 s before the sweep's end (three more trials start after it), the poll takes 0.2 s.
     ``group`` signals the sweep's whole process group, else the CLI's process alone.
     """
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
     with (tmp_path / "first_run.out").open("w") as out, \
             (tmp_path / "first_run.log").open("w") as err:
-        proc = subprocess.Popen(_sweep_cmd(tmp_path), cwd=tmp_path, env=env,
+        proc = subprocess.Popen(_sweep_cmd(tmp_path), cwd=tmp_path, env=_sweep_env(),
                                 start_new_session=True, stdout=out, stderr=err)
     try:
         deadline = time.time() + 300
@@ -199,8 +202,7 @@ def test_sweep_survives_sigkill_and_resumes_without_duplicates(tmp_path) -> None
     ``--resume`` it."""
     proc = _start_and_signal_at_first_checkpoint(tmp_path, signal.SIGKILL, group=True)
     proc.wait()
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    done = subprocess.run(_sweep_cmd(tmp_path, "--resume"), cwd=tmp_path, env=env,
+    done = subprocess.run(_sweep_cmd(tmp_path, "--resume"), cwd=tmp_path, env=_sweep_env(),
                           capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     summary = json.loads(done.stdout.strip().splitlines()[-1])

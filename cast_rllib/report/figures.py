@@ -107,8 +107,9 @@ def final_metric_table(runs: list[RunData], methods: list[str], key: str = SPEAR
         for col, (v, n) in enumerate((v, n) for v in VARIANTS for n in N_VALUES):
             vals = [recent_mean(r, key) for r in runs
                     if r.method == method and r.variant == v and r.n_predators == n]
-            if any(math.isfinite(x) for x in vals):
-                cells[(method, col)] = seed_stats(vals)
+            stats = seed_stats(vals)
+            if math.isfinite(stats[0]):
+                cells[(method, col)] = stats
             row.append(cells.get((method, col)))
         rows_raw.append(row)
     best = {}
