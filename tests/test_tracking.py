@@ -1,5 +1,5 @@
-"""MLflow run naming, params, the tracked run and the sweep's parent run, on a real sqlite
-store (no Ray)."""
+"""MLflow run naming, params, the tracked run, the sweep's parent run and the trial logger's
+callbacks, on a real sqlite store (no Ray process)."""
 
 from __future__ import annotations
 
@@ -77,3 +77,67 @@ def test_one_parent_per_sweep_and_the_report_run_fallback(tmp_path) -> None:
     assert client.get_run(parent).data.tags["report"] == "true"
     parents = client.search_runs([exp_id], filter_string="tags.sweep_parent = 'true'")
     assert [r.info.run_id for r in parents] == [parent]
+
+
+def _logged_sweep(tmp_path, name: str, ending: str) -> tuple[str, dict[str, str]]:
+    """Two trials through ``MLflowTrialLogger``'s callbacks as Tune calls them, the second
+    one ``ending``: "ended", "interrupted" (Ctrl-C: Tune marks it TERMINATED without an end
+    callback), "pending" (never started) or "error"; the parent's and the trials' statuses."""
+    from ray.tune.experiment import Trial
+
+    from cast_rllib.tracking import MLflowTrialLogger
+
+    store = TrackingStore.resolve(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    logger = MLflowTrialLogger(store.uri, name, store.artifact_root)
+    trials = [Trial("X", config={"trial": {**AXES, "seed": seed}}, trial_id=f"{name}{seed}",
+                    stub=True) for seed in (0, 1)]
+    for trial in trials if ending != "pending" else trials[:1]:
+        logger.log_trial_start(trial)
+        logger.log_trial_result(1, trial, {"training_iteration": 1, "eval/x": 1.0})
+    trials[0].set_status(Trial.TERMINATED)
+    logger.log_trial_end(trials[0])
+    if ending == "ended":
+        trials[1].set_status(Trial.TERMINATED)
+        logger.log_trial_end(trials[1])
+    elif ending == "interrupted":
+        trials[1].set_status(Trial.TERMINATED)
+    elif ending == "error":
+        trials[1].set_status(Trial.ERROR)
+        logger.log_trial_end(trials[1], failed=True)
+    logger.on_experiment_end(trials)
+    client = MlflowClient(store.uri)
+    exp_id = client.get_experiment_by_name(name).experiment_id
+    statuses = {r.data.tags["trial_id"]: r.info.status for r in client.search_runs(
+        [exp_id], filter_string="tags.trial_id != ''")}
+    return client.get_run(find_sweep_parent(client, exp_id)).info.status, statuses
+
+
+def test_the_parent_run_says_how_the_sweep_ended(tmp_path) -> None:
+    """FINISHED only when every trial ended; KILLED when the experiment ended with a trial
+    running or pending (the running trial's run stays RUNNING, to be resumed); FAILED on an
+    error."""
+    assert _logged_sweep(tmp_path, "ended", "ended") == (
+        "FINISHED", {"ended0": "FINISHED", "ended1": "FINISHED"})
+    assert _logged_sweep(tmp_path, "cut", "interrupted") == (
+        "KILLED", {"cut0": "FINISHED", "cut1": "RUNNING"})
+    assert _logged_sweep(tmp_path, "wait", "pending") == ("KILLED", {"wait0": "FINISHED"})
+    assert _logged_sweep(tmp_path, "err", "error") == (
+        "FAILED", {"err0": "FINISHED", "err1": "FAILED"})
+
+
+def test_the_trial_logger_unpickles_without_its_open_trials() -> None:
+    """Tune pickles the callback into the experiment's state; a resumed sweep's logger starts
+    with no client, runs or open trials (and one pickled by an older version gets the newer
+    fields' defaults)."""
+    import pickle
+
+    from cast_rllib.tracking import MLflowTrialLogger
+
+    logger = MLflowTrialLogger("sqlite:///unused.db", "exp")
+    logger._open.add("t0")
+    copy = pickle.loads(pickle.dumps(logger))
+    assert copy._open == set() and copy._runs == {} and copy._client is None
+    old = MLflowTrialLogger.__new__(MLflowTrialLogger)
+    old.__setstate__({k: v for k, v in logger.__getstate__().items()
+                      if k not in ("resolve", "_open")})
+    assert old.resolve is None and old._open == set() and old.tracking_uri == "sqlite:///unused.db"

@@ -70,6 +70,7 @@ def write_store(workdir: Path, experiment: str = "smoke", iterations: int = 3,
                                                    "iteration": it}
             logger.log_trial_result(it, trial, result)
     for trial in trials:
+        trial.set_status(Trial.TERMINATED)  # as Tune does before the trial's end callback
         logger.log_trial_end(trial)
     logger.on_experiment_end(trials)
     return TrackedStore(workdir=workdir, uri=store.uri, experiment=experiment,

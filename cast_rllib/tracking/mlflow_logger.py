@@ -46,11 +46,16 @@ class MLflowTrialLogger(LoggerCallback):
         self._experiment_id: str | None = None
         self._parent_id: str | None = None
         self._runs: dict[str, TrackedRun] = {}
+        self._open: set[str] = set()  # trials with results logged and no end yet
 
     def __getstate__(self) -> dict[str, Any]:  # Tune pickles callbacks with the run config
         state = dict(self.__dict__)
-        state.update(_client=None, _experiment_id=None, _parent_id=None, _runs={})
+        state.update(_client=None, _experiment_id=None, _parent_id=None, _runs={}, _open=set())
         return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # a callback pickled into an experiment's state by an older version lacks newer fields
+        self.__dict__.update({"resolve": None, **state, "_open": set()})
 
     # ------------------------------------------------------------------ setup
     @property
@@ -68,11 +73,10 @@ class MLflowTrialLogger(LoggerCallback):
     def run_for(self, trial: Trial) -> TrackedRun:
         if trial.trial_id not in self._runs:
             client = self.client
-            resolve = getattr(self, "resolve", None)  # absent in a callback pickled earlier
             self._runs[trial.trial_id] = TrackedRun.open(
                 client, self._experiment_id, trial_id=trial.trial_id,
                 axes=trial.config.get("trial", {}),
-                resolved=resolve(trial.config) if resolve else trial.config,
+                resolved=self.resolve(trial.config) if self.resolve else trial.config,
                 tags={**self.tags, "trial_name": str(trial), "sweep": self.experiment_name},
                 parent_run_id=self._parent_id)
         return self._runs[trial.trial_id]
@@ -86,13 +90,23 @@ class MLflowTrialLogger(LoggerCallback):
 
     def log_trial_result(self, iteration: int, trial: Trial, result: dict) -> None:
         self.run_for(trial).log_result(result, int(result.get("training_iteration", iteration)))
+        self._open.add(trial.trial_id)
 
     def log_trial_end(self, trial: Trial, failed: bool = False) -> None:
+        self._open.discard(trial.trial_id)
         checkpoint = trial.checkpoint
         self.run_for(trial).end("FAILED" if failed else "FINISHED",
                                 checkpoint=checkpoint.path if checkpoint is not None else None)
 
     def on_experiment_end(self, trials: list[Trial], **info) -> None:
-        """Close the sweep's parent run: FAILED if a trial errored, else FINISHED."""
-        failed = any(t.status == Trial.ERROR for t in trials)
-        self.client.set_terminated(self._parent_id, "FAILED" if failed else "FINISHED")
+        """Close the sweep's parent run: FAILED if a trial errored; KILLED if the experiment
+        ended before its trials did (Ctrl-C: Tune saves its state, marks the running trials
+        TERMINATED without ending them, leaves the pending ones PENDING; their runs stay
+        RUNNING for ``--resume``); else FINISHED."""
+        if any(t.status == Trial.ERROR for t in trials):
+            status = "FAILED"
+        elif self._open or any(t.status != Trial.TERMINATED for t in trials):
+            status = "KILLED"
+        else:
+            status = "FINISHED"
+        self.client.set_terminated(self._parent_id, status)

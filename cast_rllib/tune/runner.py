@@ -79,14 +79,14 @@ def run_sweep(sweep: SweepConfig, *, storage_path: str | Path = "cast_runs",
         _write_meaning(sweep, experiment_dir)
     client, parent = _open_parent(store, sweep)
     try:
-        results = tuner.fit()  # the logger closes the parent run at the experiment's end
+        # the logger closes the parent run at the experiment's end (KILLED after a Ctrl-C,
+        # which Tune catches: fit() returns, and the summary lists the unfinished trials)
+        results = tuner.fit()
     except BaseException as err:
         client.set_terminated(parent, "KILLED" if isinstance(err, KeyboardInterrupt)
                               else "FAILED")
         raise
     summary = summarize_results(results, sweep.iterations)
-    if summary["unfinished"]:  # Tune catches SIGINT and returns: the sweep was interrupted
-        client.set_terminated(parent, "KILLED")
     return {"experiment": sweep.name, **summary, "mlflow_uri": store.uri,
             "storage": str(experiment_dir), "parent_run_id": parent}
 
