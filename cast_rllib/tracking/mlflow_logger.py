@@ -55,7 +55,7 @@ class MLflowTrialLogger(LoggerCallback):
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         # a callback pickled into an experiment's state by an older version lacks newer fields
-        self.__dict__.update({"resolve": None, **state, "_open": set()})
+        self.__dict__.update({"resolve": None, "_open": set(), **state})
 
     # ------------------------------------------------------------------ setup
     @property
